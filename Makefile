@@ -1,0 +1,42 @@
+# trajcal — top-level entry points. Each target installs missing Debian packages and builds
+# first, so a fresh clone on a fresh Debian 12 machine needs nothing else.
+#   make demo    build, then run the main job on the bundled default robot (medarm)
+#   make test    build, then run the whole GoogleTest suite through ctest
+#   make bench   build, then run the benchmarks (ours beside KDL, with ratios)
+BUILD_DIR  ?= build
+BUILD_TYPE ?= Release
+JOBS       ?= 2
+SHARED_DIR ?= $(abspath ../shared)
+CMAKE_ARGS ?=
+TRAJCAL     = $(BUILD_DIR)/bin/trajcal
+
+.PHONY: all deps build demo test bench sanitize format clean
+
+all: build
+
+deps:
+	@scripts/install-deps
+
+build: deps
+	cmake -S . -B $(BUILD_DIR) -DCMAKE_BUILD_TYPE=$(BUILD_TYPE) -DTRAJCAL_SHARED_DIR=$(SHARED_DIR) $(CMAKE_ARGS)
+	cmake --build $(BUILD_DIR) -j$(JOBS)
+
+demo: build
+	$(TRAJCAL) info --robot medarm
+	$(TRAJCAL) fk --robot medarm --q ready
+
+test: build
+	cd $(BUILD_DIR) && ctest --output-on-failure -j$(JOBS)
+
+bench: build
+	$(BUILD_DIR)/benches/bench_kinematics
+
+# AddressSanitizer + UBSan build and test run in its own folder.
+sanitize:
+	$(MAKE) test BUILD_DIR=build-asan BUILD_TYPE=RelWithDebInfo CMAKE_ARGS="-DTRAJCAL_SANITIZE=ON -DTRAJCAL_BUILD_BENCHES=OFF"
+
+format:
+	git ls-files '*.cpp' '*.hpp' | xargs clang-format -i
+
+clean:
+	rm -rf $(BUILD_DIR) build-asan

@@ -1,0 +1,8 @@
+add_executable(trajcal
+  main.cpp
+  cli_common.cpp
+  cmd_info.cpp
+  cmd_fk.cpp
+)
+target_link_libraries(trajcal PRIVATE trajcal::hardware nlohmann_json::nlohmann_json CLI11::CLI11)
+set_target_properties(trajcal PROPERTIES RUNTIME_OUTPUT_DIRECTORY ${CMAKE_BINARY_DIR}/bin)

@@ -1,0 +1,13 @@
+#pragma once
+#include <CLI/CLI.hpp>
+#include <functional>
+
+namespace trajcal::cli {
+
+// Each command registers its subcommand and returns the function that runs it (exit code).
+using Runner = std::function<int()>;
+Runner register_info(CLI::App& app);
+Runner register_fk(CLI::App& app);
+Runner register_robots(CLI::App& app);
+
+}  // namespace trajcal::cli

@@ -1,0 +1,39 @@
+#pragma once
+// Parameters of a planar parallel tendon-driven continuum robot (thesis, DESIGN.md "pcr").
+// Only the parameter set and its loader live here; the CC model comes with the PCR issue.
+#include <Eigen/Core>
+#include <string>
+#include <vector>
+
+
+namespace trajcal {
+
+struct PcrBeam {
+  std::string material = "1095 spring steel";
+  double thickness = 0.000508;  // m (0.020 in)
+  double width = 0.01905;       // m (0.75 in)
+  double youngs_modulus = 200e9;  // Pa
+};
+
+struct PcrParameters {
+  std::string name = "pcr";
+  double arm_length = 0.80;                // l [m]
+  std::vector<Eigen::Vector2d> bases;      // O_i in the robot frame [m]
+  double tendon_offset = 0.011;            // l_t [m]
+  double gear_ratio = 64.0;                // G
+  double spindle_radius = 0.011;           // r_m [m]
+  double max_curvature = 7.39;             // [1/m]
+  PcrBeam beam;
+
+  int num_arms() const { return static_cast<int>(bases.size()); }
+  // Motor angle [rad] per unit curvature [1/m]: q = kappa * G * l * l_t / r_m.
+  double motor_angle_per_curvature() const {
+    return gear_ratio * arm_length * tendon_offset / spindle_radius;
+  }
+  // Smallest reachable base distance: the chord at maximal curvature [m].
+  double exclusion_radius() const;
+  // Throws trajcal::Error naming the bad field.
+  void validate(const std::string& source) const;
+};
+
+}  // namespace trajcal

@@ -1,0 +1,223 @@
+// End-to-end tests of the trajcal program: help, --json contracts, and every bad-input path
+// (one "trajcal: error: ..." line on stderr, exit 2, nothing on stdout).
+#include <gtest/gtest.h>
+
+#include <cstdlib>
+#include <filesystem>
+#include <fstream>
+#include <nlohmann/json.hpp>
+#include <sstream>
+#include <string>
+
+namespace fs = std::filesystem;
+
+namespace {
+
+struct Result {
+  int code = -1;
+  std::string out, err;
+};
+
+std::string read_file(const fs::path& p) {
+  std::ifstream in(p);
+  std::stringstream s;
+  s << in.rdbuf();
+  return s.str();
+}
+
+fs::path scratch_dir() {
+  static const fs::path dir = [] {
+    fs::path d = fs::temp_directory_path() / ("trajcal_cli_test_" + std::to_string(::getpid()));
+    fs::create_directories(d);
+    return d;
+  }();
+  return dir;
+}
+
+Result run(const std::string& args) {
+  const fs::path out = scratch_dir() / "stdout.txt", err = scratch_dir() / "stderr.txt";
+  const std::string cmd = std::string(TRAJCAL_BINARY) + " " + args + " >" + out.string() + " 2>" +
+                          err.string() + " </dev/null";
+  const int status = std::system(cmd.c_str());
+  Result r;
+  r.code = WIFEXITED(status) ? WEXITSTATUS(status) : -1;
+  r.out = read_file(out);
+  r.err = read_file(err);
+  return r;
+}
+
+fs::path write(const std::string& name, const std::string& text) {
+  const fs::path p = scratch_dir() / name;
+  std::ofstream(p) << text;
+  return p;
+}
+
+int count_lines(const std::string& s) {
+  int n = 0;
+  for (char c : s) n += c == '\n';
+  return n;
+}
+
+// The bad-input contract: exit 2, nothing on stdout, exactly one error line naming `needle`.
+void expect_bad_input(const std::string& args, const std::string& needle) {
+  SCOPED_TRACE(args);
+  const Result r = run(args);
+  EXPECT_EQ(r.code, 2);
+  EXPECT_EQ(r.out, "");
+  EXPECT_EQ(count_lines(r.err), 1) << r.err;
+  EXPECT_EQ(r.err.rfind("trajcal: error: ", 0), 0u) << r.err;
+  EXPECT_NE(r.err.find(needle), std::string::npos) << "expected '" << needle << "' in: " << r.err;
+}
+
+const char* kMedarmHome = "0 0 0 0 0 0 0 0 0 0 0 0 0 0 0";
+
+}  // namespace
+
+TEST(Cli, HelpListsCommands) {
+  const Result r = run("--help");
+  EXPECT_EQ(r.code, 0);
+  for (const char* cmd : {"info", "fk", "robots"}) EXPECT_NE(r.out.find(cmd), std::string::npos) << cmd;
+  for (const char* cmd : {"info", "fk", "robots"}) {
+    const Result h = run(std::string(cmd) + " --help");
+    EXPECT_EQ(h.code, 0) << cmd;
+    EXPECT_NE(h.out.find("--json"), std::string::npos) << cmd;
+  }
+}
+
+TEST(Cli, NoCommandIsAnError) {
+  const Result r = run("");
+  EXPECT_EQ(r.code, 2);
+  EXPECT_EQ(r.err.rfind("trajcal: error: ", 0), 0u) << r.err;
+}
+
+TEST(Cli, InfoJsonIsOneObject) {
+  const Result r = run("info --robot medarm --json");
+  ASSERT_EQ(r.code, 0) << r.err;
+  const nlohmann::json j = nlohmann::json::parse(r.out);  // throws on trailing garbage
+  ASSERT_TRUE(j.is_object());
+  EXPECT_EQ(j["robot"], "medarm");
+  EXPECT_EQ(j["kind"], "dual_arm");
+  EXPECT_EQ(j["nq"], 15);
+  EXPECT_EQ(j["joints"].size(), 15u);
+  EXPECT_EQ(j["joints"][0]["name"], "torso_yaw");
+  EXPECT_EQ(j["dual_arm"]["shared_joints"], nlohmann::json::array({"torso_yaw"}));
+  EXPECT_GE(j["chains"].size(), 2u);
+}
+
+TEST(Cli, InfoText) {
+  const Result r = run("info --robot seed-arm");
+  ASSERT_EQ(r.code, 0) << r.err;
+  EXPECT_NE(r.out.find("joint7"), std::string::npos);
+  EXPECT_NE(r.out.find("arm"), std::string::npos);
+  EXPECT_NE(r.out.find("-2.9671"), std::string::npos) << "joint1 lower limit -170 deg in rad";
+}
+
+TEST(Cli, InfoPcr) {
+  for (const char* robot : {"pcr", "pcr-lab"}) {
+    const Result r = run(std::string("info --json --robot ") + robot);
+    ASSERT_EQ(r.code, 0) << r.err;
+    const auto j = nlohmann::json::parse(r.out);
+    EXPECT_EQ(j["kind"], "pcr");
+    EXPECT_EQ(j["pcr"]["bases_m"].size(), 2u);
+    EXPECT_DOUBLE_EQ(j["pcr"]["gear_ratio"].get<double>(), 64.0);
+  }
+}
+
+TEST(Cli, RobotsListsBundled) {
+  const Result r = run("robots --json");
+  ASSERT_EQ(r.code, 0);
+  const auto names = nlohmann::json::parse(r.out)["robots"];
+  for (const char* n : {"medarm", "seed-arm", "pcr", "pcr-lab"})
+    EXPECT_NE(std::find(names.begin(), names.end(), n), names.end()) << n;
+}
+
+TEST(Cli, FkJsonSeedArmMatchesEq5) {
+  const double q[7] = {0.3, -0.4, 0.5, 0.7, -0.2, 0.1, 0.9};
+  std::ostringstream args;
+  args << "fk --robot seed-arm --json --q \"";
+  for (double v : q) args << v << " ";
+  args << "\"";
+  const Result r = run(args.str());
+  ASSERT_EQ(r.code, 0) << r.err;
+  const auto j = nlohmann::json::parse(r.out);
+  ASSERT_EQ(j["frames"].size(), 1u);
+  const auto& p = j["frames"][0]["position"];
+  const double D1 = 0.34, D2 = 0.2, D3 = 0.2, D4 = 0.4;
+  const double s1 = std::sin(q[0]), c1 = std::cos(q[0]), s2 = std::sin(q[1]), c2 = std::cos(q[1]);
+  const double s3 = std::sin(q[2]), c3 = std::cos(q[2]), s4 = std::sin(q[3]), c4 = std::cos(q[3]);
+  EXPECT_NEAR(p[0].get<double>(), D2 * s1 * s2 + D3 * s1 * s2 - D4 * (c4 * (c1 * s3 + s1 * c2 * c3) - s1 * s2 * s4), 1e-12);
+  EXPECT_NEAR(p[1].get<double>(), -D4 * (c4 * (s1 * s3 - c1 * c2 * c3) + c1 * s2 * s4) - D2 * c1 * s2 - D3 * c1 * s2, 1e-12);
+  EXPECT_NEAR(p[2].get<double>(), D1 + D2 * c2 + D3 * c2 + D4 * (c2 * s4 + s2 * c3 * c4), 1e-12);
+  const auto& quat = j["frames"][0]["quaternion_wxyz"];
+  double n = 0;
+  for (const auto& v : quat) n += v.get<double>() * v.get<double>();
+  EXPECT_NEAR(n, 1.0, 1e-12);
+  EXPECT_EQ(j["frames"][0]["matrix"].size(), 4u);
+}
+
+TEST(Cli, FkTextDefaultsToEveryChainAndAcceptsFramesAndChains) {
+  Result r = run(std::string("fk --robot medarm --q \"") + kMedarmHome + "\"");
+  ASSERT_EQ(r.code, 0) << r.err;
+  EXPECT_NE(r.out.find("left_tool"), std::string::npos);
+  EXPECT_NE(r.out.find("right_tool"), std::string::npos);
+  EXPECT_NE(r.out.find("quaternion (w x y z)"), std::string::npos);
+  r = run(std::string("fk --robot medarm --json --chain torso:left_tool --frame right_tool --q \"") +
+          kMedarmHome + "\"");
+  ASSERT_EQ(r.code, 0) << r.err;
+  const auto j = nlohmann::json::parse(r.out);
+  ASSERT_EQ(j["frames"].size(), 2u);
+  EXPECT_EQ(j["frames"][0]["reference"], "torso");
+  EXPECT_EQ(j["frames"][1]["frame"], "right_tool");
+}
+
+TEST(Cli, FkAcceptsSrdfGroupState) {
+  const Result r = run("fk --robot medarm --q ready --json");
+  ASSERT_EQ(r.code, 0) << r.err;
+  EXPECT_EQ(nlohmann::json::parse(r.out)["q"].size(), 15u);
+}
+
+TEST(Cli, OutOfLimitsWarnsThenStrictFails) {
+  const std::string q = "\"0 3.5 0 0 0 0 0 0 0 0 0 0 0 0 0\"";
+  const Result r = run("fk --robot medarm --q " + q);
+  EXPECT_EQ(r.code, 0);
+  EXPECT_NE(r.err.find("trajcal: warning: "), std::string::npos);
+  EXPECT_NE(r.err.find("left_joint1"), std::string::npos) << r.err;
+  expect_bad_input("fk --robot medarm --strict --q " + q, "left_joint1");
+}
+
+TEST(Cli, BadInputPaths) {
+  expect_bad_input("info --robot no-such-robot", "unknown robot 'no-such-robot'");
+  expect_bad_input("info --robot /nonexistent/robot.yaml", "not found");
+  expect_bad_input("fk --robot medarm --q \"0 0 0\"", "expected 15 joint values");
+  expect_bad_input("fk --robot medarm --q \"0 0 0 0 0 nan 0 0 0 0 0 0 0 0 0\"", "not finite");
+  expect_bad_input("fk --robot medarm --q \"0 0 0 0 0 inf 0 0 0 0 0 0 0 0 0\"", "left_joint5");
+  expect_bad_input("fk --robot medarm --q \"0 0 zero 0 0 0 0 0 0 0 0 0 0 0 0\"", "'zero' is not a number");
+  expect_bad_input(std::string("fk --robot medarm --chain nope --q \"") + kMedarmHome + "\"", "no chain 'nope'");
+  expect_bad_input(std::string("fk --robot medarm --frame nope --q \"") + kMedarmHome + "\"", "no frame 'nope'");
+  expect_bad_input(std::string("fk --robot medarm --chain left_tool:base --q \"") + kMedarmHome + "\"",
+                   "is not on the path");
+  expect_bad_input("fk --robot pcr --q \"0 0\"", "continuum robot");
+  expect_bad_input("fk --robot medarm", "--q");
+  expect_bad_input("info --robot medarm --no-such-flag", "no-such-flag");
+  expect_bad_input("nosuchcommand", "nosuchcommand");
+}
+
+TEST(Cli, MalformedFilesNameFileAndLine) {
+  const fs::path urdf = write("broken.urdf", "<robot name=\"r\">\n  <link name=\"a\">\n</robot>\n");
+  expect_bad_input("info --robot " + urdf.string(), "broken.urdf:");
+  const fs::path missing_link = write(
+      "missing_link.urdf",
+      "<robot name=\"r\">\n<link name=\"a\"/>\n<joint name=\"j\" type=\"fixed\"><parent link=\"a\"/>"
+      "<child link=\"b\"/></joint>\n</robot>\n");
+  expect_bad_input("info --robot " + missing_link.string(), "missing_link.urdf");
+  const fs::path yaml = write("broken.yaml", "name: x\nurdf: [unclosed\n");
+  expect_bad_input("info --robot " + yaml.string(), "broken.yaml:");
+  const fs::path typo = write("typo.yaml", "name: x\nurdf: x.urdf\nchians: {}\n");
+  expect_bad_input("info --robot " + typo.string(), "typo.yaml:3: unknown key 'chians'");
+  const fs::path no_urdf = write("no_urdf.yaml", "name: x\nurdf: does_not_exist.urdf\n");
+  expect_bad_input("info --robot " + no_urdf.string(), "does_not_exist.urdf");
+  const fs::path bad_pcr = write("bad_pcr.yaml", "name: p\npcr:\n  arm_length: -1\n  bases: [[0, 0], [1, 0]]\n");
+  expect_bad_input("info --robot " + bad_pcr.string(), "arm_length");
+  const fs::path empty = write("empty.urdf", "");
+  expect_bad_input("info --robot " + empty.string(), "empty.urdf");
+}
