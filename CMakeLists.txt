@@ -29,6 +29,8 @@ find_package(PkgConfig REQUIRED)
 pkg_check_modules(URDFDOM REQUIRED IMPORTED_TARGET urdfdom)
 pkg_check_modules(TINYXML REQUIRED IMPORTED_TARGET tinyxml)
 pkg_check_modules(CONSOLE_BRIDGE REQUIRED IMPORTED_TARGET console_bridge)
+# KDL: a test oracle and a benchmark baseline only (benches/baselines, tests/support).
+pkg_check_modules(OROCOS_KDL REQUIRED IMPORTED_TARGET orocos-kdl)
 
 # Bundled robots, scenes and jobs: the embedded defaults every command falls back to.
 set(TRAJCAL_EXAMPLES_DIR "${CMAKE_SOURCE_DIR}/examples")
@@ -38,6 +40,7 @@ add_subdirectory(solvers)
 add_subdirectory(planners)
 add_subdirectory(calibration)
 add_subdirectory(hardware)
+add_subdirectory(benches/baselines)
 add_subdirectory(apps)
 
 if(TRAJCAL_BUILD_TESTS)

@@ -9,5 +9,7 @@ using Runner = std::function<int()>;
 Runner register_info(CLI::App& app);
 Runner register_fk(CLI::App& app);
 Runner register_robots(CLI::App& app);
+Runner register_ik(CLI::App& app);
+Runner register_ik_bench(CLI::App& app);
 
 }  // namespace trajcal::cli

@@ -13,9 +13,21 @@ int main(int argc, char** argv) {
   app.require_subcommand(1);
   app.footer("Run 'trajcal COMMAND --help' for the options of a command.");
   std::map<CLI::App*, Runner> runners;
-  for (auto reg : {register_info, register_fk, register_robots}) {
+  for (auto reg : {register_info, register_fk, register_ik, register_ik_bench, register_robots}) {
     Runner run = reg(app);
     runners[app.get_subcommands({}).back()] = run;
+  }
+  if (argc > 1 && argv[1][0] != '-') {
+    std::string known;
+    bool found = false;
+    for (const auto& [cmd, run] : runners) {
+      found = found || cmd->get_name() == argv[1];
+      known += " " + cmd->get_name();
+    }
+    if (!found) {
+      std::cerr << "trajcal: error: unknown command '" << argv[1] << "' (commands:" << known << ")\n";
+      return kExitBadInput;
+    }
   }
   try {
     app.parse(argc, argv);

@@ -8,6 +8,8 @@ add_library(trajcal_problems
   pcr_params.cpp
   robot.cpp
   configuration.cpp
+  ik_problem.cpp
+  pose_text.cpp
 )
 target_include_directories(trajcal_problems PUBLIC ${PROJECT_SOURCE_DIR})
 target_compile_definitions(trajcal_problems PRIVATE

@@ -1,6 +1,7 @@
 #include "problems/chain.hpp"
 
 #include "problems/error.hpp"
+#include "problems/fast_math.hpp"
 
 namespace trajcal {
 
@@ -28,13 +29,20 @@ Chain::Chain(const Model& model, const std::string& base_frame, const std::strin
     if (joint.is_mimic())
       throw Error("chain " + base_frame + " -> " + tip_frame + " passes through mimic joint '" +
                   joint.name + "'; chains take independent joints only");
-    Joint folded = joint;
-    folded.origin = pending * joint.origin;
-    segments_.push_back(JointMotion::from(folded));
+    // Q turns z onto the joint axis: R_origin * Rot(a, q) = (R_origin Q) Rz(q) Q^T.
+    const Eigen::Matrix3d Q =
+        Eigen::Quaterniond::FromTwoVectors(Eigen::Vector3d::UnitZ(), joint.axis).toRotationMatrix();
+    const Eigen::Isometry3d origin = pending * joint.origin;
+    ChainSegment seg;
+    seg.R_origin = origin.linear() * Q;
+    seg.p_origin = origin.translation();
+    seg.to_link = Q.transpose();
+    seg.prismatic = joint.is_prismatic();
+    segments_.push_back(seg);
     q_indices_.push_back(joint.q_index);
     joint_names_.push_back(joint.name);
     types_.push_back(joint.type);
-    pending.setIdentity();
+    pending = Eigen::Isometry3d(Eigen::Matrix3d(Q.transpose()));
   }
   tip_offset_ = pending * tip.offset;
   const int n = dof();
@@ -48,22 +56,52 @@ Chain::Chain(const Model& model, const std::string& base_frame, const std::strin
   }
 }
 
+namespace {
+
+// R <- R * R_origin * Rz(q) and p <- p + R * p_origin (or along z for prismatic joints).
+inline void advance(const ChainSegment& seg, double q, Eigen::Matrix3d& R, Eigen::Vector3d& p) {
+  p.noalias() += R * seg.p_origin;
+  Eigen::Matrix3d M;
+  M.noalias() = R * seg.R_origin;
+  if (seg.prismatic) {
+    R = M;
+    p.noalias() += q * R.col(2);
+    return;
+  }
+  double s, c;
+  fast_sincos(q, s, c);
+  R.col(0) = c * M.col(0) + s * M.col(1);
+  R.col(1) = c * M.col(1) - s * M.col(0);
+  R.col(2) = M.col(2);
+}
+
+inline void start(const ChainSegment& seg, double q, Eigen::Matrix3d& R, Eigen::Vector3d& p) {
+  p = seg.p_origin;
+  if (seg.prismatic) {
+    R = seg.R_origin;
+    p.noalias() += q * R.col(2);
+    return;
+  }
+  double s, c;
+  fast_sincos(q, s, c);
+  R.col(0) = c * seg.R_origin.col(0) + s * seg.R_origin.col(1);
+  R.col(1) = c * seg.R_origin.col(1) - s * seg.R_origin.col(0);
+  R.col(2) = seg.R_origin.col(2);
+}
+
+}  // namespace
+
 Eigen::Isometry3d Chain::tip_pose(const Eigen::Ref<const Eigen::VectorXd>& q) const {
   const int n = dof();
-  Eigen::Matrix3d R, Rl, Rn;
-  Eigen::Vector3d p, pl;
+  Eigen::Matrix3d R;
+  Eigen::Vector3d p;
   if (n == 0) {
     R.setIdentity();
     p.setZero();
   } else {
-    segments_[0].local(q[0], R, p);  // the base frame is the identity: no product needed
+    start(segments_[0], q[0], R, p);  // the base frame is the identity: no product needed
   }
-  for (int i = 1; i < n; ++i) {
-    segments_[i].local(q[i], Rl, pl);
-    p.noalias() += R * pl;
-    Rn.noalias() = R * Rl;
-    R = Rn;
-  }
+  for (int i = 1; i < n; ++i) advance(segments_[i], q[i], R, p);
   Eigen::Isometry3d T;
   T.linear().noalias() = R * tip_offset_.linear();
   T.translation().noalias() = R * tip_offset_.translation() + p;
@@ -72,21 +110,24 @@ Eigen::Isometry3d Chain::tip_pose(const Eigen::Ref<const Eigen::VectorXd>& q) co
 }
 
 Eigen::Isometry3d Chain::frames(ChainData& data, const Eigen::Ref<const Eigen::VectorXd>& q) const {
+  return walk(data, q, true);
+}
+
+Eigen::Isometry3d Chain::walk(ChainData& data, const Eigen::Ref<const Eigen::VectorXd>& q,
+                              bool link_frames) const {
   Eigen::Matrix3d R = Eigen::Matrix3d::Identity();
   Eigen::Vector3d p = Eigen::Vector3d::Zero();
-  Eigen::Matrix3d Rl, Rn;
-  Eigen::Vector3d pl;
   const int n = dof();
   for (int i = 0; i < n; ++i) {
-    const JointMotion& m = segments_[i];
-    m.local(q[i], Rl, pl);
-    data.origin[i].noalias() = R * m.p_origin + p;
-    data.axis[i].noalias() = R * m.axis_in_parent;
-    p.noalias() += R * pl;
-    Rn.noalias() = R * Rl;
-    R = Rn;
-    data.joint_frame[i].linear() = R;
-    data.joint_frame[i].translation() = p;
+    advance(segments_[i], q[i], R, p);
+    // The joint axis is the segment's z axis, through its origin (for prismatic joints the
+    // origin before the slide; the Jacobian only needs the axis then).
+    data.axis[i] = R.col(2);
+    data.origin[i] = segments_[i].prismatic ? Eigen::Vector3d(p - q[i] * R.col(2)) : p;
+    if (link_frames) {
+      data.joint_frame[i].linear().noalias() = R * segments_[i].to_link;
+      data.joint_frame[i].translation() = p;
+    }
   }
   Eigen::Isometry3d T;
   T.linear().noalias() = R * tip_offset_.linear();
@@ -97,7 +138,7 @@ Eigen::Isometry3d Chain::frames(ChainData& data, const Eigen::Ref<const Eigen::V
 
 Eigen::Isometry3d Chain::jacobian(ChainData& data, const Eigen::Ref<const Eigen::VectorXd>& q,
                                   Eigen::Ref<Eigen::Matrix<double, 6, Eigen::Dynamic>> J) const {
-  const Eigen::Isometry3d T = frames(data, q);
+  const Eigen::Isometry3d T = walk(data, q, false);
   const Eigen::Vector3d tip = T.translation();
   const int n = dof();
   for (int i = 0; i < n; ++i) {

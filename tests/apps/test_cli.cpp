@@ -221,3 +221,95 @@ TEST(Cli, MalformedFilesNameFileAndLine) {
   const fs::path empty = write("empty.urdf", "");
   expect_bad_input("info --robot " + empty.string(), "empty.urdf");
 }
+
+// ---------------------------------------------------------------------------------------
+// trajcal ik / ik-bench
+
+namespace {
+
+std::string pose_of_seed_arm(const std::string& q) {
+  const Result r = run("fk --robot seed-arm --json --q \"" + q + "\"");
+  const auto f = nlohmann::json::parse(r.out)["frames"][0];
+  std::ostringstream s;
+  s.precision(17);
+  for (int i = 0; i < 3; ++i) s << f["position"][i].get<double>() << " ";
+  for (int i = 0; i < 4; ++i) s << f["quaternion_wxyz"][i].get<double>() << " ";
+  return s.str();
+}
+
+}  // namespace
+
+TEST(CliIk, RoundTripOnBothSolvers) {
+  const std::string target = pose_of_seed_arm("0.3 -0.4 0.5 0.7 -0.2 0.1 0.9");
+  for (const char* solver : {"ceres", "ipopt"}) {
+    SCOPED_TRACE(solver);
+    const Result r = run(std::string("ik --robot seed-arm --json --timeout-ms 200 --solver ") + solver +
+                         " --target \"" + target + "\"");
+    ASSERT_EQ(r.code, 0) << r.err << r.out;
+    const auto j = nlohmann::json::parse(r.out);
+    EXPECT_TRUE(j["success"].get<bool>());
+    EXPECT_LE(j["position_error_m"].get<double>(), 1e-5);
+    EXPECT_LE(j["orientation_error_rad"].get<double>(), 1e-5);
+    EXPECT_EQ(j["q"].size(), 7u);
+    EXPECT_GT(j["time_us"].get<double>(), 0.0);
+  }
+}
+
+TEST(CliIk, TextOutputNamesTheFigures) {
+  const std::string target = pose_of_seed_arm("0.1 0.2 0.3 0.4 0.5 0.6 0.7");
+  const Result r = run("ik --robot seed-arm --timeout-ms 200 --target \"" + target + "\"");
+  ASSERT_EQ(r.code, 0) << r.err;
+  for (const char* s : {"success", "q [rad]", "position error", "orientation error", "iterations", "time"})
+    EXPECT_NE(r.out.find(s), std::string::npos) << s;
+}
+
+TEST(CliIk, UnreachableTargetExitsOneWithClosestError) {
+  const Result r = run("ik --robot seed-arm --json --timeout-ms 20 --target \"3 0 0 1 0 0 0\"");
+  EXPECT_EQ(r.code, 1);
+  const auto j = nlohmann::json::parse(r.out);
+  EXPECT_FALSE(j["success"].get<bool>());
+  EXPECT_GT(j["position_error_m"].get<double>(), 1.0);
+  EXPECT_NE(r.err.find("no solution"), std::string::npos) << r.err;
+}
+
+TEST(CliIk, DualArmHeldObject) {
+  const Result fk = run("fk --robot medarm --json --q ready");
+  ASSERT_EQ(fk.code, 0);
+  const Result r = run(
+      "ik --robot medarm --json --timeout-ms 500 --object \"0.40 0.0 0.75 0 1 0 0\" "
+      "--grasp-left \"0 0.2 0.05 1 0 0 0\" --grasp-right \"0 -0.2 0.05 1 0 0 0\"");
+  ASSERT_EQ(r.code, 0) << r.err << r.out;
+  const auto j = nlohmann::json::parse(r.out);
+  EXPECT_EQ(j["q"].size(), 15u);
+  EXPECT_LE(j["relative_position_error_m"].get<double>(), 1e-5);
+  EXPECT_LE(j["relative_orientation_error_rad"].get<double>(), 1e-5);
+}
+
+TEST(CliIk, BadTargets) {
+  expect_bad_input("ik --robot seed-arm --target \"0 0 0.5 1 0 0\"", "expected 7 numbers");
+  expect_bad_input("ik --robot seed-arm --target \"0 0 0.5 2 0 0 0\"", "unit quaternion");
+  expect_bad_input("ik --robot seed-arm --target \"0 nan 0.5 1 0 0 0\"", "not finite");
+  expect_bad_input("ik --robot medarm --target \"0 0 0.5 1 0 0 0\"", "--chain");
+  expect_bad_input("ik --robot medarm --left \"0.4 0.2 0.8 0 1 0 0\"", "--right");
+  expect_bad_input("ik --robot seed-arm --left \"0.4 0.2 0.8 0 1 0 0\" --right \"0.4 0.2 0.8 0 1 0 0\"",
+                   "not a dual-arm robot");
+  expect_bad_input("ik --robot seed-arm --target \"0 0 0.5 1 0 0 0\" --seed \"0 0\"", "--seed: expected 7");
+  expect_bad_input("ik --robot seed-arm --target \"0 0 0.5 1 0 0 0\" --solver gurobi", "unknown IK solver");
+}
+
+TEST(CliIkBench, SmallRunPrintsEverySolverAsJson) {
+  const Result r = run("ik-bench --robot seed-arm --samples 20 --json --quiet");
+  ASSERT_EQ(r.code, 0) << r.err;
+  const auto j = nlohmann::json::parse(r.out);
+  for (const char* s : {"ceres", "ipopt", "kdl_nr_jl", "kdl_lma"}) {
+    ASSERT_TRUE(j["solvers"].contains(s)) << s;
+    EXPECT_EQ(j["solvers"][s]["samples"], 20);
+    EXPECT_GE(j["solvers"][s]["success_rate"].get<double>(), 0.0);
+    EXPECT_EQ(j["solvers"][s]["limit_violations"], 0);
+  }
+  EXPECT_GE(j["solvers"]["ceres"]["success_rate"].get<double>(), 0.9);
+  const Result dual = run("ik-bench --robot medarm --dual --samples 5 --json --quiet --solvers ceres");
+  ASSERT_EQ(dual.code, 0) << dual.err;
+  EXPECT_TRUE(nlohmann::json::parse(dual.out)["solvers"].contains("ceres"));
+  expect_bad_input("ik-bench --robot seed-arm --seed-mode sideways", "--seed-mode");
+}

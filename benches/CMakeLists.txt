@@ -1,0 +1,11 @@
+# Google Benchmark binaries; KDL (through tests/support) is the side-by-side baseline.
+find_package(benchmark REQUIRED)
+
+if(NOT TARGET trajcal_test_support)
+  add_subdirectory(${PROJECT_SOURCE_DIR}/tests/support ${CMAKE_BINARY_DIR}/tests/support)
+endif()
+
+add_executable(bench_kinematics bench_kinematics.cpp)
+target_link_libraries(bench_kinematics PRIVATE trajcal::problems trajcal_test_support
+                      benchmark::benchmark)
+

@@ -1,0 +1,4 @@
+# KDL baselines run side by side with our solvers by `trajcal ik-bench` and the benches.
+add_library(trajcal_kdl_baseline STATIC kdl_ik.cpp)
+target_include_directories(trajcal_kdl_baseline PUBLIC ${PROJECT_SOURCE_DIR})
+target_link_libraries(trajcal_kdl_baseline PUBLIC trajcal::problems PkgConfig::OROCOS_KDL)

@@ -1,0 +1,482 @@
+// Ceres backend of the IK problem (solvers/ik_solver.hpp).
+//
+// Formulation. One dense residual block over one parameter block x (num_variables()):
+//   r = [ target residuals                      IkEvaluator::target_residuals (weighted)
+//         kRelativeWeight * relative residuals  when the problem has a relative-pose constraint
+//         posture residuals                     when the problem has a posture objective
+//         clearance penalties ]                 one row per clearance constraint
+// with the analytic Jacobian from IkEvaluator (row-major residuals x variables: exactly the
+// layout Ceres wants). No numeric differentiation anywhere.
+//
+// Ceres has no general constraints, so the relative-pose constraint is a heavily weighted
+// residual, and each minimum-clearance constraint d_i(q) >= d_min becomes the one-sided penalty
+//   p_i = kClearanceWeight * max(0, d_min + kClearanceMargin - d_i(q))
+// (its square is C^1; zero wherever the constraint holds with the margin; Jacobian
+// -kClearanceWeight * grad d_i while active, 0 otherwise). The small margin makes the
+// least-squares optimum land on the feasible side of d_min instead of converging to it from
+// below. A solution is accepted only when IkErrors::converged holds, i.e. every clearance
+// really is >= d_min. Joint limits are Ceres parameter bounds (infinite ones are skipped;
+// joints with lower == upper are held constant by a SubsetManifold, since Ceres rejects empty
+// boxes).
+//
+// Solver. The ceres::Problem is built once per solver and reused by every solve(): an attempt
+// only writes its start point into x and calls ceres::Solve (Levenberg-Marquardt, dense normal
+// Cholesky, silent, one thread). An IterationCallback ends an attempt as soon as
+// IkErrors::converged holds at the current iterate (so LM never iterates past the tolerance),
+// when the deadline has passed (SOLVER_ABORT), or when the attempt stagnates in a local
+// minimum (then a restart is cheaper than more iterations). Ceres' own convergence tests are
+// set tight (1e-16) so they never stop an attempt above the tolerance. With a posture
+// objective a converged attempt is then polished by a second, Gauss-Newton-like Solve that
+// keeps lowering the posture cost while every tolerance still holds.
+//
+// Attempts. Attempt 1 starts from the seed clamped into the bounds, later ones from uniform
+// random configurations within the bounds (seed +- pi for unbounded joints), drawn from a
+// std::mt19937_64 seeded with IkOptions::rng_seed, until the time budget or max_attempts ends.
+// IkSearch::Speed returns the first solution, IkSearch::Distance the one closest to the seed
+// (Euclidean in joint space) among all found within the budget (it stops early only when a
+// solution equals the seed). With no solution the result is NotConverged with the lowest-cost
+// attempt as best effort.
+//
+// Tuning (measured on seed-arm, Baxter and YuMi; see the IK issue report): the LM diagonal is
+// Marquardt's diag(J^T J), which makes the iterates invariant to column scaling, so Jacobi
+// scaling is off (it only costs time); a small initial trust region (10) beats a large one
+// because the first steps from a far start are otherwise too long; Ceres' projected line
+// search for bounded problems is off (it doubles the Jacobian evaluations per iteration and
+// allocates, for no gain here); Ceres costs about 4 us per LM iteration and 4-5 us per Solve
+// on top of the kinematics (0.4 us per residual + Jacobian evaluation of a 7-joint arm).
+#include <ceres/ceres.h>
+
+#include <algorithm>
+#include <chrono>
+#include <cmath>
+#include <limits>
+#include <memory>
+#include <random>
+#include <sstream>
+#include <string>
+#include <vector>
+
+#include "problems/error.hpp"
+#include "solvers/ik_solver.hpp"
+
+namespace trajcal {
+
+namespace {
+
+using Clock = std::chrono::steady_clock;
+
+constexpr double kRelativeWeight = 100.0;   // relative-pose residual weight (1/m, 1/rad)
+constexpr double kClearanceWeight = 100.0;  // clearance penalty weight (1/m)
+constexpr double kClearanceMargin = 1e-5;   // m: the penalty starts this far above d_min
+constexpr double kInitialTrustRegion = 10.0;
+constexpr double kPolishTrustRegion = 1e8;  // posture polish: (almost) Gauss-Newton steps
+// Stagnation: an attempt is abandoned when its cost has not halved within kStagnationWindow
+// iterations, or when kLowRhoCount consecutive iterations had a step quality (actual / model
+// cost decrease) below kLowRho. Converging LM steps have a quality near 1 and cut the cost by
+// orders of magnitude; a run of poor steps means a nonlinear valley or a local minimum.
+constexpr int kStagnationWindow = 15;
+constexpr double kLowRho = 0.35;
+constexpr int kLowRhoCount = 2;
+
+// The stacked residual of the problem with its analytic Jacobian.
+class IkCostFunction final : public ceres::CostFunction {
+ public:
+  explicit IkCostFunction(IkEvaluator& evaluator) : eval_(evaluator) {
+    n_ = eval_.num_variables();
+    target_rows_ = eval_.num_target_residuals();
+    relative_rows_ = eval_.num_relative_residuals();
+    posture_rows_ = eval_.num_posture_residuals();
+    clearance_rows_ = eval_.num_clearance_constraints();
+    set_num_residuals(target_rows_ + relative_rows_ + posture_rows_ + clearance_rows_);
+    mutable_parameter_block_sizes()->push_back(n_);
+    distances_.resize(clearance_rows_);
+  }
+
+  bool Evaluate(double const* const* parameters, double* residuals,
+                double** jacobians) const override {
+    const Eigen::Map<const Eigen::VectorXd> x(parameters[0], n_);
+    double* J = jacobians != nullptr ? jacobians[0] : nullptr;
+    int row = 0;
+    eval_.target_residuals(x, residuals, J);
+    row += target_rows_;
+    if (relative_rows_ > 0) {
+      double* Jr = J ? J + row * n_ : nullptr;
+      eval_.relative_residuals(x, residuals + row, Jr);
+      for (int i = 0; i < relative_rows_; ++i) residuals[row + i] *= kRelativeWeight;
+      if (Jr)
+        for (int i = 0; i < relative_rows_ * n_; ++i) Jr[i] *= kRelativeWeight;
+      row += relative_rows_;
+    }
+    if (posture_rows_ > 0) {
+      eval_.posture_residuals(x, residuals + row, J ? J + row * n_ : nullptr);
+      row += posture_rows_;
+    }
+    if (clearance_rows_ > 0) {
+      double* Jc = J ? J + row * n_ : nullptr;
+      eval_.clearance_values(x, distances_.data(), Jc);
+      int k = 0;
+      for (const auto& c : eval_.problem().clearances) {
+        const double threshold = c->min_distance() + kClearanceMargin;
+        for (int i = 0; i < c->num_constraints(); ++i, ++k) {
+          const double violation = threshold - distances_[k];
+          const bool active = violation > 0.0;
+          residuals[row + k] = active ? kClearanceWeight * violation : 0.0;
+          if (Jc) {
+            double* Jrow = Jc + k * n_;
+            for (int j = 0; j < n_; ++j) Jrow[j] = active ? -kClearanceWeight * Jrow[j] : 0.0;
+          }
+        }
+      }
+      row += clearance_rows_;
+    }
+    for (int i = 0; i < row; ++i)
+      if (!std::isfinite(residuals[i])) return false;
+    return true;
+  }
+
+ private:
+  IkEvaluator& eval_;
+  int n_ = 0, target_rows_ = 0, relative_rows_ = 0, posture_rows_ = 0, clearance_rows_ = 0;
+  mutable std::vector<double> distances_;  // sized once; Evaluate does not allocate
+};
+
+// Per-iteration checks of one Solve. The parameter block holds the current iterate because
+// Solver::Options::update_state_every_iteration is set.
+class AttemptCallback final : public ceres::IterationCallback {
+ public:
+  enum class Mode {
+    Search,  // stop at the first converged iterate; abandon stagnating attempts
+    Polish,  // keep iterating, remember the lowest-cost converged iterate
+  };
+
+  AttemptCallback(IkEvaluator& evaluator, const double* x, Eigen::VectorXd& polished)
+      : eval_(evaluator), x_(x), polished_(polished) {}
+
+  void reset(Mode mode, Clock::time_point deadline) {
+    mode_ = mode;
+    deadline_ = deadline;
+    converged = timed_out = stagnated = false;
+    iterations = 0;
+    cost = polished_cost = std::numeric_limits<double>::infinity();
+    reference_cost_ = cost;
+    reference_iteration_ = 0;
+    low_rho_ = 0;
+  }
+
+  ceres::CallbackReturnType operator()(const ceres::IterationSummary& s) override {
+    iterations = s.iteration;
+    cost = s.cost;
+    const Eigen::Map<const Eigen::VectorXd> x(x_, eval_.num_variables());
+    const bool ok = eval_.errors(x).converged(eval_.problem());
+    if (ok && mode_ == Mode::Search) {
+      converged = true;
+      return ceres::SOLVER_TERMINATE_SUCCESSFULLY;
+    }
+    if (ok && s.cost < polished_cost) {
+      polished_cost = s.cost;
+      polished_ = x;
+    }
+    if (Clock::now() >= deadline_) {
+      timed_out = true;
+      return ceres::SOLVER_ABORT;
+    }
+    if (mode_ == Mode::Polish) {
+      // Stop once a successful step no longer lowers the cost noticeably.
+      if (s.iteration > 0 && s.step_is_successful && s.cost_change <= 1e-9 * s.cost)
+        return ceres::SOLVER_TERMINATE_SUCCESSFULLY;
+      if (s.iteration > 0 && !s.step_is_successful && ++low_rho_ >= 5)
+        return ceres::SOLVER_TERMINATE_SUCCESSFULLY;
+      return ceres::SOLVER_CONTINUE;
+    }
+    if (s.iteration > 0) {
+      low_rho_ = s.relative_decrease < kLowRho ? low_rho_ + 1 : 0;
+      if (low_rho_ >= kLowRhoCount) {
+        stagnated = true;
+        return ceres::SOLVER_ABORT;
+      }
+    }
+    if (s.cost < 0.5 * reference_cost_) {
+      reference_cost_ = s.cost;
+      reference_iteration_ = s.iteration;
+    } else if (s.iteration - reference_iteration_ >= kStagnationWindow) {
+      stagnated = true;
+      return ceres::SOLVER_ABORT;
+    }
+    return ceres::SOLVER_CONTINUE;
+  }
+
+  bool converged = false, timed_out = false, stagnated = false;
+  int iterations = 0;
+  double cost = std::numeric_limits<double>::infinity();
+  double polished_cost = std::numeric_limits<double>::infinity();
+
+ private:
+  IkEvaluator& eval_;
+  const double* x_;
+  Eigen::VectorXd& polished_;
+  Mode mode_ = Mode::Search;
+  Clock::time_point deadline_;
+  double reference_cost_ = 0.0;
+  int reference_iteration_ = 0;
+  int low_rho_ = 0;
+};
+
+std::string format_errors(const IkErrors& e) {
+  std::ostringstream out;
+  out << "position error " << e.position << " m, orientation error " << e.orientation << " rad";
+  if (e.relative_position > 0 || e.relative_orientation > 0)
+    out << ", relative-pose error " << e.relative_position << " m / " << e.relative_orientation
+        << " rad";
+  if (std::isfinite(e.min_clearance_margin)) out << ", clearance margin " << e.min_clearance_margin << " m";
+  if (!e.within_limits) out << ", outside the joint limits";
+  return out.str();
+}
+
+std::string plural(int count, const char* word) {
+  return std::to_string(count) + " " + word + (count == 1 ? "" : "s");
+}
+
+class CeresIk final : public IkSolver {
+ public:
+  explicit CeresIk(const IkProblem& problem)
+      : problem_(problem),
+        evaluator_(problem_),  // validates; refers to our own copy, which never moves
+        cost_(evaluator_),
+        ceres_problem_(problem_options()),
+        x_(Eigen::VectorXd::Zero(problem_.num_variables())),
+        polished_(x_),
+        callback_(evaluator_, x_.data(), polished_) {
+    const int n = problem_.num_variables();
+    start_ = best_x_ = solution_ = x_;
+    ceres_problem_.AddResidualBlock(&cost_, nullptr, x_.data());
+    std::vector<int> fixed;
+    for (int i = 0; i < n; ++i) {
+      const double lo = problem_.lower[i], hi = problem_.upper[i];
+      if (lo == hi) {
+        fixed.push_back(i);
+        continue;
+      }
+      if (std::isfinite(lo)) ceres_problem_.SetParameterLowerBound(x_.data(), i, lo);
+      if (std::isfinite(hi)) ceres_problem_.SetParameterUpperBound(x_.data(), i, hi);
+    }
+    if (static_cast<int>(fixed.size()) == n)
+      ceres_problem_.SetParameterBlockConstant(x_.data());
+    else if (!fixed.empty())
+      ceres_problem_.SetManifold(x_.data(), new ceres::SubsetManifold(n, fixed));
+
+    options_.minimizer_type = ceres::TRUST_REGION;
+    options_.trust_region_strategy_type = ceres::LEVENBERG_MARQUARDT;
+    options_.linear_solver_type = ceres::DENSE_NORMAL_CHOLESKY;
+    options_.dense_linear_algebra_library_type = ceres::EIGEN;
+    options_.jacobi_scaling = false;
+    options_.initial_trust_region_radius = kInitialTrustRegion;
+    options_.max_num_line_search_step_size_iterations = 0;
+    options_.function_tolerance = 1e-16;
+    options_.gradient_tolerance = 1e-16;
+    options_.parameter_tolerance = 1e-16;
+    options_.logging_type = ceres::SILENT;
+    options_.minimizer_progress_to_stdout = false;
+    options_.num_threads = 1;
+    options_.update_state_every_iteration = true;
+    options_.callbacks.push_back(&callback_);
+
+    // Warm-up: the first ceres::Solve of a process pays one-off costs (lazy symbol binding,
+    // first allocations) of a few milliseconds; pay them here, not inside a timed solve().
+    for (int i = 0; i < n; ++i) {
+      const double lo = problem_.lower[i], hi = problem_.upper[i];
+      start_[i] = std::isfinite(lo) && std::isfinite(hi) ? 0.5 * (lo + hi)
+                  : std::isfinite(lo)                    ? lo
+                  : std::isfinite(hi)                    ? hi
+                                                         : 0.0;
+    }
+    run(AttemptCallback::Mode::Search, Clock::now() + std::chrono::milliseconds(50), 1,
+        kInitialTrustRegion);
+  }
+
+  const char* name() const override { return "ceres"; }
+  const IkProblem& problem() const override { return problem_; }
+
+  void set_target(int index, const Eigen::Isometry3d& pose) override {
+    if (index < 0 || index >= static_cast<int>(problem_.targets.size()))
+      throw Error("ceres IK: target index " + std::to_string(index) + " is out of range (the problem has " +
+                  plural(static_cast<int>(problem_.targets.size()), "target") + ")");
+    const Eigen::Isometry3d old = problem_.targets[index].pose;
+    problem_.targets[index].pose = pose;
+    try {
+      problem_.validate();
+    } catch (...) {
+      problem_.targets[index].pose = old;
+      throw;
+    }
+  }
+
+  void set_relative(const Eigen::Isometry3d& a_T_b) override {
+    if (!problem_.relative) throw Error("ceres IK: the problem has no relative-pose constraint");
+    const Eigen::Isometry3d old = problem_.relative->a_T_b;
+    problem_.relative->a_T_b = a_T_b;
+    try {
+      problem_.validate();
+    } catch (...) {
+      problem_.relative->a_T_b = old;
+      throw;
+    }
+  }
+
+  IkResult solve(const Eigen::VectorXd& seed, const IkOptions& options) override;
+
+ private:
+  static ceres::Problem::Options problem_options() {
+    ceres::Problem::Options o;
+    o.cost_function_ownership = ceres::DO_NOT_TAKE_OWNERSHIP;  // cost_ is a member
+    o.enable_fast_removal = false;
+    return o;
+  }
+
+  // One ceres::Solve from start_ with the time left until deadline.
+  void run(AttemptCallback::Mode mode, Clock::time_point deadline, int max_iterations,
+           double trust_region) {
+    x_ = start_;
+    const double remaining = std::chrono::duration<double>(deadline - Clock::now()).count();
+    options_.max_num_iterations = max_iterations;
+    options_.max_solver_time_in_seconds = std::max(remaining, 1e-9);
+    options_.initial_trust_region_radius = trust_region;
+    callback_.reset(mode, deadline);
+    ceres::Solve(options_, &ceres_problem_, &summary_);
+  }
+
+  void random_start(const Eigen::VectorXd& seed) {
+    std::uniform_real_distribution<double> unit(0.0, 1.0);
+    for (int i = 0; i < start_.size(); ++i) {
+      const double lo = std::isfinite(problem_.lower[i]) ? problem_.lower[i] : seed[i] - M_PI;
+      const double hi = std::isfinite(problem_.upper[i]) ? problem_.upper[i] : seed[i] + M_PI;
+      start_[i] = std::clamp(lo + (hi - lo) * unit(rng_), problem_.lower[i], problem_.upper[i]);
+    }
+  }
+
+  IkProblem problem_;  // first member: evaluator_ and cost_ refer to it
+  IkEvaluator evaluator_;
+  IkCostFunction cost_;
+  ceres::Problem ceres_problem_;  // refers to cost_ and x_, owns neither
+  Eigen::VectorXd x_;             // the parameter block (never resized)
+  Eigen::VectorXd polished_;      // best converged iterate of a polish run
+  AttemptCallback callback_;
+  ceres::Solver::Options options_;
+  ceres::Solver::Summary summary_;
+  Eigen::VectorXd start_, best_x_, solution_;
+  std::mt19937_64 rng_;
+};
+
+IkResult CeresIk::solve(const Eigen::VectorXd& seed_in, const IkOptions& options) {
+  const Clock::time_point t0 = Clock::now();
+  IkResult result;
+  const auto elapsed_us = [&] {
+    return std::chrono::duration<double, std::micro>(Clock::now() - t0).count();
+  };
+  const int n = problem_.num_variables();
+  const auto invalid = [&](const std::string& message) {
+    result.status = IkStatus::InvalidInput;
+    result.message = "ceres IK: " + message;
+    result.time_us = elapsed_us();
+    return result;
+  };
+  if (seed_in.size() != n)
+    return invalid("the seed has " + plural(static_cast<int>(seed_in.size()), "value") +
+                   ", the problem has " + plural(n, "variable"));
+  for (int i = 0; i < n; ++i)
+    if (!std::isfinite(seed_in[i]))
+      return invalid("seed value " + std::to_string(i + 1) + " ('" + problem_.variable_names[i] +
+                     "') is not finite");
+  if (!(options.timeout_s > 0))
+    return invalid("timeout_s must be positive (got " + std::to_string(options.timeout_s) + ")");
+  if (options.max_attempts < 0) return invalid("max_attempts must be >= 0 (0: unlimited)");
+  if (options.max_iterations < 0) return invalid("max_iterations must be >= 0");
+  if (!std::isfinite(options.timeout_s) && options.max_attempts == 0)
+    return invalid("an infinite timeout_s needs a positive max_attempts");
+
+  const Clock::time_point deadline =
+      options.timeout_s < 1e6
+          ? t0 + std::chrono::duration_cast<Clock::duration>(std::chrono::duration<double>(options.timeout_s))
+          : Clock::time_point::max();
+  rng_.seed(options.rng_seed);
+
+  Eigen::VectorXd seed = seed_in;
+  for (int i = 0; i < n; ++i) seed[i] = std::clamp(seed[i], problem_.lower[i], problem_.upper[i]);
+  const bool polish = problem_.posture.has_value() && options.max_iterations > 0;
+
+  double best_cost = std::numeric_limits<double>::infinity();
+  double best_distance = std::numeric_limits<double>::infinity();
+  int attempts = 0;
+  bool out_of_time = false;
+  while (options.max_attempts == 0 || attempts < options.max_attempts) {
+    if (attempts > 0 && Clock::now() >= deadline) {
+      out_of_time = true;
+      break;
+    }
+    if (attempts == 0)
+      start_ = seed;
+    else
+      random_start(seed);
+    run(AttemptCallback::Mode::Search, deadline, options.max_iterations, kInitialTrustRegion);
+    ++attempts;
+    result.iterations += callback_.iterations;
+    bool timed_out = callback_.timed_out;
+    // Ceres may stop without calling back (no free variable, failed evaluation): judge the
+    // final point ourselves.
+    bool converged = callback_.converged || evaluator_.errors(x_).converged(problem_);
+    if (converged && polish && !timed_out) {
+      // Lower the posture cost while every tolerance holds. x_ is a solution already, so
+      // polish from there and keep it if polishing finds nothing better.
+      start_ = x_;
+      polished_ = x_;
+      run(AttemptCallback::Mode::Polish, deadline, options.max_iterations, kPolishTrustRegion);
+      result.iterations += callback_.iterations;
+      timed_out = callback_.timed_out;
+      x_ = polished_;
+    }
+    if (converged) {
+      ++result.solutions_found;
+      const double distance = (x_ - seed).norm();
+      if (distance < best_distance) {
+        best_distance = distance;
+        solution_ = x_;
+      }
+      if (options.search == IkSearch::Speed || distance == 0.0) break;
+    } else if (result.solutions_found == 0) {
+      double cost = callback_.cost;
+      if (!std::isfinite(cost) && summary_.final_cost >= 0) cost = summary_.final_cost;
+      if (attempts == 1 || cost < best_cost) {
+        best_cost = cost;
+        best_x_ = x_;
+      }
+    }
+    if (timed_out) {
+      out_of_time = true;
+      break;
+    }
+  }
+  result.restarts = attempts - 1;
+  if (result.solutions_found > 0) {
+    result.status = IkStatus::Success;
+    result.q = solution_;
+    result.errors = evaluator_.errors(result.q);
+    result.message = "converged: " + plural(result.solutions_found, "solution") + " in " +
+                     plural(attempts, "attempt");
+  } else {
+    result.status = IkStatus::NotConverged;
+    result.q = best_x_;
+    result.errors = evaluator_.errors(result.q);
+    result.message = "no solution within tolerance after " + plural(attempts, "attempt") + " (" +
+                     (out_of_time ? "time budget exhausted" : "attempt limit reached") +
+                     "); best effort: " + format_errors(result.errors);
+  }
+  result.time_us = elapsed_us();
+  return result;
+}
+
+}  // namespace
+
+std::unique_ptr<IkSolver> make_ceres_ik(const IkProblem& problem) {
+  return std::make_unique<CeresIk>(problem);
+}
+
+}  // namespace trajcal

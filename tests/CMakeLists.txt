@@ -1,0 +1,54 @@
+# GoogleTest suite, one executable per source file, mirroring the source layout
+# (tests/problems/test_chain.cpp tests problems/chain.cpp, ...). KDL, through our own URDF
+# conversion in tests/support, is the oracle for the kinematics.
+find_package(GTest REQUIRED)
+include(GoogleTest)
+
+if(NOT TARGET trajcal_test_support)
+  add_subdirectory(support)
+endif()
+
+# trajcal_add_test(<target> <source> [LIBS ...])
+function(trajcal_add_test name source)
+  cmake_parse_arguments(ARG "" "" "LIBS" ${ARGN})
+  add_executable(${name} ${source})
+  target_link_libraries(${name} PRIVATE trajcal_test_support trajcal::problems GTest::gtest_main
+                        ${ARG_LIBS})
+  gtest_discover_tests(${name}
+    WORKING_DIRECTORY ${CMAKE_CURRENT_BINARY_DIR}
+    DISCOVERY_TIMEOUT 60
+    PROPERTIES TIMEOUT 120)
+endfunction()
+
+set(TRAJCAL_PROBLEM_TESTS
+  test_kinematics     # whole-tree FK and frame Jacobians vs KDL and finite differences
+  test_chain          # Chain tip pose / frames / Jacobian vs KDL and finite differences
+  test_dh             # standard DH == modified DH == generated URDF == KDL DH chains
+  test_seed_arm       # seed-arm and medarm wrist centres == DESIGN.md Eq. 5
+  test_dual_arm       # medarm DualArm
+  test_urdf_loader    # URDF contents and error messages
+  test_robot          # robot lookup, robot YAML, loader error messages
+  test_configuration  # parse_vector / check_configuration
+  test_pcr_params     # PCR presets and validation
+  test_no_alloc       # counting operator new/delete + malloc: hot loops allocate nothing
+)
+foreach(test IN LISTS TRAJCAL_PROBLEM_TESTS)
+  trajcal_add_test(problems_${test} problems/${test}.cpp)
+endforeach()
+
+# End-to-end tests of the command-line program (tests/apps), when it is part of the build.
+if(TARGET trajcal AND EXISTS ${CMAKE_CURRENT_SOURCE_DIR}/apps/test_cli.cpp)
+  trajcal_add_test(apps_test_cli apps/test_cli.cpp LIBS nlohmann_json::nlohmann_json)
+  target_compile_definitions(apps_test_cli PRIVATE TRAJCAL_BINARY="$<TARGET_FILE:trajcal>")
+  add_dependencies(apps_test_cli trajcal)
+endif()
+
+trajcal_add_test(problems_test_fast_math problems/test_fast_math.cpp)
+trajcal_add_test(problems_test_ik_problem problems/test_ik_problem.cpp)
+
+# Solver backends (tests/solvers/test_*.cpp mirrors solvers/*.cpp).
+file(GLOB TRAJCAL_SOLVER_TESTS CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/solvers/test_*.cpp)
+foreach(source IN LISTS TRAJCAL_SOLVER_TESTS)
+  get_filename_component(stem ${source} NAME_WE)
+  trajcal_add_test(solvers_${stem} ${source} LIBS trajcal::solvers)
+endforeach()
