@@ -28,8 +28,23 @@ demo: build
 test: build
 	cd $(BUILD_DIR) && ctest --output-on-failure -j$(JOBS)
 
+BENCH_SAMPLES ?= 10000
+BAXTER = $(SHARED_DIR)/robots/baxter/baxter.urdf
+YUMI   = $(SHARED_DIR)/robots/yumi/yumi.urdf
+
 bench: build
 	$(BUILD_DIR)/benches/bench_kinematics
+	$(TRAJCAL) ik-bench --robot seed-arm --samples $(BENCH_SAMPLES)
+	$(TRAJCAL) ik-bench --robot seed-arm --samples $(BENCH_SAMPLES) --seed-mode random
+	@if [ -f $(BAXTER) ]; then \
+	  $(TRAJCAL) ik-bench --robot $(BAXTER) --chain base:left_hand --samples $(BENCH_SAMPLES) && \
+	  $(TRAJCAL) ik-bench --robot $(BAXTER) --chain base:left_hand --samples $(BENCH_SAMPLES) --seed-mode random; \
+	else echo "bench: $(BAXTER) not found; skipping Baxter"; fi
+	@if [ -f $(YUMI) ]; then \
+	  $(TRAJCAL) ik-bench --robot $(YUMI) --chain yumi_body:yumi_link_7_r --samples $(BENCH_SAMPLES) && \
+	  $(TRAJCAL) ik-bench --robot $(YUMI) --chain yumi_body:yumi_link_7_r --samples $(BENCH_SAMPLES) --seed-mode random; \
+	else echo "bench: $(YUMI) not found; skipping YuMi"; fi
+	$(TRAJCAL) ik-bench --robot medarm --dual --samples 1000 --solvers ceres,ipopt
 
 # AddressSanitizer + UBSan build and test run in its own folder.
 sanitize:

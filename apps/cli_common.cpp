@@ -13,7 +13,9 @@ void add_common(CLI::App& cmd, CommonOptions& options) {
   cmd.add_flag("--json", options.json, "print exactly one JSON object on stdout");
 }
 
-void warn(const std::string& message) { std::cerr << "trajcal: warning: " << message << "\n"; }
+void warn(const std::string& message) {
+  std::cerr << "trajcal: warning: " << message << "\n";
+}
 
 nlohmann::json number_or_null(double v) {
   return std::isfinite(v) ? nlohmann::json(v) : nlohmann::json(nullptr);

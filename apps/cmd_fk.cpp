@@ -53,14 +53,17 @@ Runner register_fk(CLI::App& app) {
                   "joint values in rad (m for prismatic), in the order 'trajcal info' lists, or "
                   "an SRDF group state name (e.g. home)")
       ->required();
-  cmd->add_option("--chain,-c", o->chains, "chain NAME or BASE:TIP (repeatable; default: every chain)");
+  cmd->add_option("--chain,-c", o->chains,
+                  "chain NAME or BASE:TIP (repeatable; default: every chain)");
   cmd->add_option("--frame,-f", o->frames, "named frame, in the root frame (repeatable)");
-  cmd->add_flag("--strict", o->strict, "joint values outside the limits are an error, not a warning");
+  cmd->add_flag("--strict", o->strict,
+                "joint values outside the limits are an error, not a warning");
   return [o] {
     const Robot robot = load_robot(o->robot);
     const Model& m = *robot.model;
     const Eigen::VectorXd q = configuration_from(robot, o->q);
-    const auto violations = check_configuration(q, m.q_names(), m.lower_limits(), m.upper_limits(), "--q");
+    const auto violations =
+        check_configuration(q, m.q_names(), m.lower_limits(), m.upper_limits(), "--q");
     std::vector<std::string> warnings;
     for (const LimitViolation& v : violations) {
       const std::string msg = "joint '" + v.joint + "' value " + format_number(v.value, 6) +
@@ -117,9 +120,9 @@ Runner register_fk(CLI::App& app) {
                   r.chain.empty() ? "" : (" (chain " + r.chain + ")").c_str());
       std::printf("  position [m]          %12s %12s %12s\n", format_number(p.x(), 9).c_str(),
                   format_number(p.y(), 9).c_str(), format_number(p.z(), 9).c_str());
-      std::printf("  quaternion (w x y z)  %12s %12s %12s %12s\n", format_number(quat.w(), 9).c_str(),
-                  format_number(quat.x(), 9).c_str(), format_number(quat.y(), 9).c_str(),
-                  format_number(quat.z(), 9).c_str());
+      std::printf("  quaternion (w x y z)  %12s %12s %12s %12s\n",
+                  format_number(quat.w(), 9).c_str(), format_number(quat.x(), 9).c_str(),
+                  format_number(quat.y(), 9).c_str(), format_number(quat.z(), 9).c_str());
       std::printf("  matrix\n");
       for (int i = 0; i < 4; ++i)
         std::printf("    %12s %12s %12s %12s\n", format_number(r.pose.matrix()(i, 0), 9).c_str(),

@@ -42,14 +42,17 @@ std::pair<std::string, Chain> pick_chain(const Robot& robot, const std::string& 
 }
 
 double effective_timeout_s(double timeout_ms, bool dual) {
-  if (timeout_ms < 0 || !std::isfinite(timeout_ms)) throw Error("--timeout-ms must be a positive number");
+  if (timeout_ms < 0 || !std::isfinite(timeout_ms))
+    throw Error("--timeout-ms must be a positive number");
   return (timeout_ms > 0 ? timeout_ms : (dual ? 20.0 : 5.0)) * 1e-3;
 }
 
 Eigen::VectorXd default_seed(const IkProblem& p) {
   Eigen::VectorXd seed(p.num_variables());
   for (int i = 0; i < seed.size(); ++i)
-    seed[i] = std::isfinite(p.lower[i]) && std::isfinite(p.upper[i]) ? 0.5 * (p.lower[i] + p.upper[i]) : 0.0;
+    seed[i] = std::isfinite(p.lower[i]) && std::isfinite(p.upper[i])
+                  ? 0.5 * (p.lower[i] + p.upper[i])
+                  : 0.0;
   return seed;
 }
 
@@ -121,7 +124,9 @@ struct Stats {
 
   double rate() const { return samples ? double(successes) / samples : 0.0; }
   double mean() const {
-    return times_us.empty() ? 0.0 : std::accumulate(times_us.begin(), times_us.end(), 0.0) / times_us.size();
+    return times_us.empty()
+               ? 0.0
+               : std::accumulate(times_us.begin(), times_us.end(), 0.0) / times_us.size();
   }
   double percentile(double p) const {
     if (times_us.empty()) return 0.0;
@@ -146,7 +151,8 @@ void progress(const BenchOptions& o, int done, int total) {
   std::fprintf(stderr, "ik-bench: %d/%d samples\n", done, total);
 }
 
-Eigen::VectorXd random_within(const Eigen::VectorXd& lo, const Eigen::VectorXd& hi, std::mt19937_64& rng) {
+Eigen::VectorXd random_within(const Eigen::VectorXd& lo, const Eigen::VectorXd& hi,
+                              std::mt19937_64& rng) {
   Eigen::VectorXd q(lo.size());
   for (int i = 0; i < q.size(); ++i) {
     const double a = std::isfinite(lo[i]) ? lo[i] : -M_PI, b = std::isfinite(hi[i]) ? hi[i] : M_PI;
@@ -170,7 +176,8 @@ void record(Stats& s, const IkResult& r, const IkProblem& p) {
 int run_bench(const BenchOptions& o) {
   if (o.samples <= 0) throw Error("--samples must be positive");
   if (!(o.tol > 0)) throw Error("--tol must be positive");
-  if (o.seed_mode != "mid" && o.seed_mode != "random") throw Error("--seed-mode must be mid or random");
+  if (o.seed_mode != "mid" && o.seed_mode != "random")
+    throw Error("--seed-mode must be mid or random");
   const Robot robot = load_robot(o.robot);
   const double timeout_s = effective_timeout_s(o.timeout_ms, o.dual);
   std::mt19937_64 rng(o.rng_seed);
@@ -184,7 +191,9 @@ int run_bench(const BenchOptions& o) {
     const auto [chain_name, chain] = pick_chain(robot, o.chain);
     task = "chain " + chain_name + " (" + chain.base_frame() + " -> " + chain.tip_frame() + ", " +
            std::to_string(chain.dof()) + " joints)";
-    IkProblem problem = IkProblem::single(chain_name, chain, chain.tip_pose(default_seed(IkProblem::single(chain_name, chain, Eigen::Isometry3d::Identity()))));
+    IkProblem problem = IkProblem::single(chain_name, chain,
+                                          chain.tip_pose(default_seed(IkProblem::single(
+                                              chain_name, chain, Eigen::Isometry3d::Identity()))));
     problem.position_tolerance = problem.orientation_tolerance = o.tol;
     std::vector<std::unique_ptr<IkSolver>> ours;
     std::vector<std::unique_ptr<baseline::KdlIk>> kdl;
@@ -196,7 +205,10 @@ int run_bench(const BenchOptions& o) {
       } else if (name == "kdl_nr_jl" || name == "kdl_lma") {
         ours.push_back(nullptr);
         kdl.push_back(std::make_unique<baseline::KdlIk>(
-            chain, name == "kdl_nr_jl" ? baseline::KdlIkKind::NewtonRaphsonJL : baseline::KdlIkKind::LevenbergMarquardt, o.tol));
+            chain,
+            name == "kdl_nr_jl" ? baseline::KdlIkKind::NewtonRaphsonJL
+                                : baseline::KdlIkKind::LevenbergMarquardt,
+            o.tol));
       } else {
         throw Error("--solvers: unknown solver '" + name + "' (ceres, ipopt, kdl_nr_jl, kdl_lma)");
       }
@@ -206,7 +218,8 @@ int run_bench(const BenchOptions& o) {
     for (int k = 0; k < o.samples; ++k) {
       const Eigen::VectorXd q_true = random_within(problem.lower, problem.upper, rng);
       const Eigen::Isometry3d target = chain.tip_pose(q_true);
-      const Eigen::VectorXd seed = o.seed_mode == "mid" ? mid : random_within(problem.lower, problem.upper, rng);
+      const Eigen::VectorXd seed =
+          o.seed_mode == "mid" ? mid : random_within(problem.lower, problem.upper, rng);
       for (size_t s = 0; s < solver_names.size(); ++s) {
         if (ours[s]) {
           ours[s]->set_target(0, target);
@@ -231,8 +244,9 @@ int run_bench(const BenchOptions& o) {
            ", held object with relative-pose constraint";
     const Eigen::VectorXd q0 = robot.model->neutral_configuration();
     const Eigen::Isometry3d grasp = Eigen::Isometry3d(Eigen::Translation3d(0, 0, 0.08));
-    IkProblem problem = IkProblem::held_object(arms, robot.model->q_names(), arms.left_pose(q0) * grasp, grasp,
-                                               arms.right_pose(q0).inverse() * arms.left_pose(q0) * grasp);
+    IkProblem problem =
+        IkProblem::held_object(arms, robot.model->q_names(), arms.left_pose(q0) * grasp, grasp,
+                               arms.right_pose(q0).inverse() * arms.left_pose(q0) * grasp);
     problem.position_tolerance = problem.orientation_tolerance = o.tol;
     std::vector<std::unique_ptr<IkSolver>> ours;
     for (const std::string& name : solver_names) {
@@ -245,7 +259,8 @@ int run_bench(const BenchOptions& o) {
     for (int k = 0; k < o.samples; ++k) {
       const Eigen::VectorXd q_true = random_within(problem.lower, problem.upper, rng);
       const Eigen::Isometry3d left = arms.left_pose(q_true), right = arms.right_pose(q_true);
-      const Eigen::VectorXd seed = o.seed_mode == "mid" ? mid : random_within(problem.lower, problem.upper, rng);
+      const Eigen::VectorXd seed =
+          o.seed_mode == "mid" ? mid : random_within(problem.lower, problem.upper, rng);
       for (size_t s = 0; s < ours.size(); ++s) {
         ours[s]->set_target(0, left);
         ours[s]->set_target(1, right);
@@ -272,7 +287,8 @@ int run_bench(const BenchOptions& o) {
                            {"max_position_error_m", s.max_position_error},
                            {"max_orientation_error_rad", s.max_orientation_error},
                            {"limit_violations", s.limit_violations}};
-      if (reference && s.mean() > 0) solvers[s.solver]["speedup_vs_kdl_nr_jl"] = reference->mean() / s.mean();
+      if (reference && s.mean() > 0)
+        solvers[s.solver]["speedup_vs_kdl_nr_jl"] = reference->mean() / s.mean();
     }
     std::cout << nlohmann::json{{"robot", robot.name},
                                 {"task", task},
@@ -284,27 +300,32 @@ int run_bench(const BenchOptions& o) {
                                   {"seed_mode", o.seed_mode}}},
                                 {"solvers", solvers},
                                 {"published",
-                                 {{"trac_ik", {{"yumi_arm", "99.60% / 0.42 ms"}, {"baxter_arm", "99.62% / 0.43 ms"}}},
+                                 {{"trac_ik",
+                                   {{"yumi_arm", "99.60% / 0.42 ms"},
+                                    {"baxter_arm", "99.62% / 0.43 ms"}}},
                                   {"kdl_nr", "61-77% / 1.4-2.2 ms"}}}}
                      .dump(2)
               << "\n";
     return 0;
   }
   std::printf("ik-bench: robot %s, %s\n", robot.name.c_str(), task.c_str());
-  std::printf("protocol: %d random configurations within limits -> FK -> IK from the %s seed, "
-              "tol %.0e m / rad, timeout %.1f ms, rng seed %llu\n\n",
-              o.samples, o.seed_mode == "mid" ? "joint-limit midpoint" : "random", o.tol, timeout_s * 1e3,
-              static_cast<unsigned long long>(o.rng_seed));
-  std::printf("  %-10s %9s %11s %11s %11s %14s %8s\n", "solver", "success", "mean [us]", "median", "p99",
-              "vs kdl_nr_jl", "limits");
+  std::printf(
+      "protocol: %d random configurations within limits -> FK -> IK from the %s seed, "
+      "tol %.0e m / rad, timeout %.1f ms, rng seed %llu\n\n",
+      o.samples, o.seed_mode == "mid" ? "joint-limit midpoint" : "random", o.tol, timeout_s * 1e3,
+      static_cast<unsigned long long>(o.rng_seed));
+  std::printf("  %-10s %9s %11s %11s %11s %14s %8s\n", "solver", "success", "mean [us]", "median",
+              "p99", "vs kdl_nr_jl", "limits");
   for (const Stats& s : stats) {
     char ratio[32] = "-";
-    if (reference && s.mean() > 0) std::snprintf(ratio, sizeof ratio, "%.1fx", reference->mean() / s.mean());
-    std::printf("  %-10s %8.2f%% %11.1f %11.1f %11.1f %14s %8d\n", s.solver.c_str(), 100 * s.rate(), s.mean(),
-                s.percentile(0.5), s.percentile(0.99), ratio, s.limit_violations);
+    if (reference && s.mean() > 0)
+      std::snprintf(ratio, sizeof ratio, "%.1fx", reference->mean() / s.mean());
+    std::printf("  %-10s %8.2f%% %11.1f %11.1f %11.1f %14s %8d\n", s.solver.c_str(), 100 * s.rate(),
+                s.mean(), s.percentile(0.5), s.percentile(0.99), ratio, s.limit_violations);
   }
-  std::printf("\npublished (TRAC-IK paper, other hardware): TRAC-IK YuMi arm 99.60%% / 420 us, Baxter arm "
-              "99.62%% / 430 us; KDL NR 61-77%% / 1400-2200 us\n");
+  std::printf(
+      "\npublished (TRAC-IK paper, other hardware): TRAC-IK YuMi arm 99.60%% / 420 us, Baxter arm "
+      "99.62%% / 430 us; KDL NR 61-77%% / 1400-2200 us\n");
   return 0;
 }
 
@@ -312,46 +333,62 @@ int run_bench(const BenchOptions& o) {
 
 Runner register_ik(CLI::App& app) {
   auto o = std::make_shared<IkCliOptions>();
-  CLI::App* cmd = app.add_subcommand("ik", "inverse kinematics of one chain or of both arms (Ceres or Ipopt)");
+  CLI::App* cmd =
+      app.add_subcommand("ik", "inverse kinematics of one chain or of both arms (Ceres or Ipopt)");
   add_common(*cmd, *o);
-  cmd->add_option("--chain,-c", o->chain, "chain NAME or BASE:TIP (default: the robot's only chain)");
-  cmd->add_option("--target,-t", o->target, "tip pose \"x y z qw qx qy qz\" in the chain's base frame [m]");
+  cmd->add_option("--chain,-c", o->chain,
+                  "chain NAME or BASE:TIP (default: the robot's only chain)");
+  cmd->add_option("--target,-t", o->target,
+                  "tip pose \"x y z qw qx qy qz\" in the chain's base frame [m]");
   cmd->add_option("--left", o->left, "dual arm: left tool pose \"x y z qw qx qy qz\"");
   cmd->add_option("--right", o->right, "dual arm: right tool pose");
   cmd->add_option("--object", o->object, "dual arm: pose of a held object");
   cmd->add_option("--grasp-left", o->grasp_left, "object pose in the left tool frame");
   cmd->add_option("--grasp-right", o->grasp_right, "object pose in the right tool frame");
-  cmd->add_option("--seed", o->seed, "start configuration (the problem's joints, or the whole robot); default: limit midpoints");
+  cmd->add_option(
+      "--seed", o->seed,
+      "start configuration (the problem's joints, or the whole robot); default: limit midpoints");
   cmd->add_option("--solver", o->solver, "ceres or ipopt")->capture_default_str();
-  cmd->add_option("--timeout-ms", o->timeout_ms, "time budget [ms] (default 5, or 20 for two arms)");
-  cmd->add_option("--tol", o->tol, "position [m] and orientation [rad] tolerance")->capture_default_str();
-  cmd->add_option("--search", o->search, "speed (first solution) or distance (closest to the seed within the budget)")
+  cmd->add_option("--timeout-ms", o->timeout_ms,
+                  "time budget [ms] (default 5, or 20 for two arms)");
+  cmd->add_option("--tol", o->tol, "position [m] and orientation [rad] tolerance")
       ->capture_default_str();
-  cmd->add_flag("--position-only", o->position_only, "single chain: match the position, ignore orientation");
+  cmd->add_option("--search", o->search,
+                  "speed (first solution) or distance (closest to the seed within the budget)")
+      ->capture_default_str();
+  cmd->add_flag("--position-only", o->position_only,
+                "single chain: match the position, ignore orientation");
   return [o] {
     const Robot robot = load_robot(o->robot);
-    const bool dual = !o->left.empty() || !o->right.empty() || !o->object.empty() || !o->grasp_left.empty() ||
-                      !o->grasp_right.empty();
+    const bool dual = !o->left.empty() || !o->right.empty() || !o->object.empty() ||
+                      !o->grasp_left.empty() || !o->grasp_right.empty();
     IkProblem problem;
     std::string what;
     if (dual) {
-      if (!robot.dual_arm) throw Error("robot '" + robot.name + "' is not a dual-arm robot (--left/--right/--object)");
-      if (!o->target.empty() || !o->chain.empty()) throw Error("give either --target (one chain) or the dual-arm options, not both");
+      if (!robot.dual_arm)
+        throw Error("robot '" + robot.name + "' is not a dual-arm robot (--left/--right/--object)");
+      if (!o->target.empty() || !o->chain.empty())
+        throw Error("give either --target (one chain) or the dual-arm options, not both");
       const DualArm& arms = *robot.dual_arm;
       if (!o->object.empty()) {
-        if (o->grasp_left.empty() || o->grasp_right.empty()) throw Error("--object needs --grasp-left and --grasp-right");
-        if (!o->left.empty() || !o->right.empty()) throw Error("give --object or --left/--right, not both");
-        problem = IkProblem::held_object(arms, robot.model->q_names(), parse_pose(o->object, "--object"),
-                                         parse_pose(o->grasp_left, "--grasp-left"), parse_pose(o->grasp_right, "--grasp-right"));
+        if (o->grasp_left.empty() || o->grasp_right.empty())
+          throw Error("--object needs --grasp-left and --grasp-right");
+        if (!o->left.empty() || !o->right.empty())
+          throw Error("give --object or --left/--right, not both");
+        problem = IkProblem::held_object(
+            arms, robot.model->q_names(), parse_pose(o->object, "--object"),
+            parse_pose(o->grasp_left, "--grasp-left"), parse_pose(o->grasp_right, "--grasp-right"));
         what = "held object";
       } else {
-        if (o->left.empty() || o->right.empty()) throw Error("dual-arm IK needs both --left and --right (or --object)");
+        if (o->left.empty() || o->right.empty())
+          throw Error("dual-arm IK needs both --left and --right (or --object)");
         problem = IkProblem::dual_poses(arms, robot.model->q_names(), parse_pose(o->left, "--left"),
                                         parse_pose(o->right, "--right"));
         what = "both tool poses";
       }
     } else {
-      if (o->target.empty()) throw Error("give --target \"x y z qw qx qy qz\" (or --left/--right for both arms)");
+      if (o->target.empty())
+        throw Error("give --target \"x y z qw qx qy qz\" (or --left/--right for both arms)");
       const auto [name, chain] = pick_chain(robot, o->chain);
       problem = IkProblem::single(name, chain, parse_pose(o->target, "--target"));
       if (o->position_only) problem.targets[0].kind = IkTargetKind::Position;
@@ -369,8 +406,8 @@ Runner register_ik(CLI::App& app) {
     if (o->json) {
       std::cout << result_json(r, solver->problem(), o->solver).dump(2) << "\n";
     } else {
-      std::printf("ik: robot %s, %s, solver %s: %s\n", robot.name.c_str(), what.c_str(), o->solver.c_str(),
-                  r.success() ? "success" : "FAILED (best effort below)");
+      std::printf("ik: robot %s, %s, solver %s: %s\n", robot.name.c_str(), what.c_str(),
+                  o->solver.c_str(), r.success() ? "success" : "FAILED (best effort below)");
       std::printf("  q [rad]:");
       for (int i = 0; i < r.q.size(); ++i) std::printf(" %s", format_number(r.q[i], 6).c_str());
       std::printf("\n  joints: ");
@@ -378,12 +415,16 @@ Runner register_ik(CLI::App& app) {
       std::printf("\n  position error    %.3e m\n  orientation error %.3e rad\n", r.errors.position,
                   r.errors.orientation);
       if (problem.relative)
-        std::printf("  relative pose     %.3e m, %.3e rad\n", r.errors.relative_position, r.errors.relative_orientation);
-      std::printf("  iterations %d, restarts %d, time %.1f us\n", r.iterations, r.restarts, r.time_us);
+        std::printf("  relative pose     %.3e m, %.3e rad\n", r.errors.relative_position,
+                    r.errors.relative_orientation);
+      std::printf("  iterations %d, restarts %d, time %.1f us\n", r.iterations, r.restarts,
+                  r.time_us);
       if (!r.success() && !r.message.empty()) std::printf("  %s\n", r.message.c_str());
     }
     if (!r.success())
-      std::fprintf(stderr, "trajcal: ik: no solution within %.1f ms (closest: position error %.3e m, orientation error %.3e rad)\n",
+      std::fprintf(stderr,
+                   "trajcal: ik: no solution within %.1f ms (closest: position error %.3e m, "
+                   "orientation error %.3e rad)\n",
                    options.timeout_s * 1e3, r.errors.position, r.errors.orientation);
     return r.success() ? 0 : 1;
   };
@@ -391,16 +432,23 @@ Runner register_ik(CLI::App& app) {
 
 Runner register_ik_bench(CLI::App& app) {
   auto o = std::make_shared<BenchOptions>();
-  CLI::App* cmd = app.add_subcommand("ik-bench", "TRAC-IK benchmark protocol: our solvers beside KDL in the same run");
+  CLI::App* cmd = app.add_subcommand(
+      "ik-bench", "TRAC-IK benchmark protocol: our solvers beside KDL in the same run");
   add_common(*cmd, *o);
-  cmd->add_option("--chain,-c", o->chain, "chain NAME or BASE:TIP (default: the robot's only chain)");
+  cmd->add_option("--chain,-c", o->chain,
+                  "chain NAME or BASE:TIP (default: the robot's only chain)");
   cmd->add_option("--samples,-n", o->samples, "random configurations")->capture_default_str();
   cmd->add_option("--rng-seed", o->rng_seed, "random seed")->capture_default_str();
-  cmd->add_option("--timeout-ms", o->timeout_ms, "budget per IK [ms] (default 5, or 20 with --dual)");
-  cmd->add_option("--tol", o->tol, "position [m] and orientation [rad] tolerance")->capture_default_str();
-  cmd->add_option("--seed-mode", o->seed_mode, "mid (joint-limit midpoint) or random")->capture_default_str();
-  cmd->add_option("--solvers", o->solvers, "comma-separated: ceres, ipopt, kdl_nr_jl, kdl_lma")->capture_default_str();
-  cmd->add_flag("--dual", o->dual, "coordinated dual-arm tasks (held object, relative-pose constraint)");
+  cmd->add_option("--timeout-ms", o->timeout_ms,
+                  "budget per IK [ms] (default 5, or 20 with --dual)");
+  cmd->add_option("--tol", o->tol, "position [m] and orientation [rad] tolerance")
+      ->capture_default_str();
+  cmd->add_option("--seed-mode", o->seed_mode, "mid (joint-limit midpoint) or random")
+      ->capture_default_str();
+  cmd->add_option("--solvers", o->solvers, "comma-separated: ceres, ipopt, kdl_nr_jl, kdl_lma")
+      ->capture_default_str();
+  cmd->add_flag("--dual", o->dual,
+                "coordinated dual-arm tasks (held object, relative-pose constraint)");
   cmd->add_flag("--quiet,-q", o->quiet, "no progress lines on stderr");
   return [o] { return run_bench(*o); };
 }

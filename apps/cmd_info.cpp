@@ -32,14 +32,16 @@ void print_pcr(const RobotDescription& d) {
               p.num_arms(), d.source.c_str());
   std::printf("  arm length l            %s m\n", format_number(p.arm_length, 4).c_str());
   for (int i = 0; i < p.num_arms(); ++i)
-    std::printf("  base O%d                 (%s, %s) m\n", i + 1, format_number(p.bases[i].x(), 4).c_str(),
-                format_number(p.bases[i].y(), 4).c_str());
+    std::printf("  base O%d                 (%s, %s) m\n", i + 1,
+                format_number(p.bases[i].x(), 4).c_str(), format_number(p.bases[i].y(), 4).c_str());
   std::printf("  tendon offset l_t       %s m\n", format_number(p.tendon_offset, 4).c_str());
   std::printf("  gear ratio G            %s\n", format_number(p.gear_ratio, 1).c_str());
   std::printf("  spindle radius r_m      %s m\n", format_number(p.spindle_radius, 5).c_str());
   std::printf("  max curvature           %s 1/m (exclusion radius %s m)\n",
-              format_number(p.max_curvature, 3).c_str(), format_number(p.exclusion_radius(), 4).c_str());
-  std::printf("  motor angle / curvature %s rad m\n", format_number(p.motor_angle_per_curvature(), 4).c_str());
+              format_number(p.max_curvature, 3).c_str(),
+              format_number(p.exclusion_radius(), 4).c_str());
+  std::printf("  motor angle / curvature %s rad m\n",
+              format_number(p.motor_angle_per_curvature(), 4).c_str());
   std::printf("  beam                    %s, %s x %s m, E = %s GPa\n", p.beam.material.c_str(),
               format_number(p.beam.thickness, 6).c_str(), format_number(p.beam.width, 5).c_str(),
               format_number(p.beam.youngs_modulus / 1e9, 1).c_str());
@@ -90,7 +92,8 @@ nlohmann::json robot_json(const Robot& robot) {
                    {"group_states", nlohmann::json::array()},
                    {"disabled_collision_pairs", robot.srdf->disabled_collisions.size()}};
     for (const SrdfGroup& g : robot.srdf->groups) out["srdf"]["groups"].push_back(g.name);
-    for (const SrdfGroupState& s : robot.srdf->group_states) out["srdf"]["group_states"].push_back(s.name);
+    for (const SrdfGroupState& s : robot.srdf->group_states)
+      out["srdf"]["group_states"].push_back(s.name);
   }
   return out;
 }
@@ -98,7 +101,8 @@ nlohmann::json robot_json(const Robot& robot) {
 void print_robot(const Robot& robot) {
   const Model& m = *robot.model;
   std::printf("robot: %s (%s, %d joints, %zu links)\nsource: %s\n\n", robot.name.c_str(),
-              robot.dual_arm ? "dual-arm" : "serial", m.nq(), m.links().size(), robot.source.c_str());
+              robot.dual_arm ? "dual-arm" : "serial", m.nq(), m.links().size(),
+              robot.source.c_str());
   std::printf("joints (configuration order; revolute in rad, prismatic in m):\n");
   std::printf("  %3s  %-22s %-10s %10s %10s %12s %10s\n", "#", "name", "type", "lower", "upper",
               "vel [/s]", "effort");
@@ -106,7 +110,8 @@ void print_robot(const Robot& robot) {
     const Joint& j = m.joints()[m.q_joints()[i]];
     std::printf("  %3d  %-22s %-10s %10s %10s %12s %10s\n", i, j.name.c_str(), to_string(j.type),
                 format_number(j.limits.lower, 4).c_str(), format_number(j.limits.upper, 4).c_str(),
-                format_number(j.limits.velocity, 4).c_str(), format_number(j.limits.effort, 1).c_str());
+                format_number(j.limits.velocity, 4).c_str(),
+                format_number(j.limits.effort, 1).c_str());
   }
   std::printf("\nchains:\n");
   for (const NamedChain& c : robot.chains) {
@@ -116,8 +121,8 @@ void print_robot(const Robot& robot) {
     std::printf(")\n");
   }
   if (robot.dual_arm) {
-    std::printf("\ndual arm: left = %s, right = %s, shared joints:", robot.dual_arm->left_name().c_str(),
-                robot.dual_arm->right_name().c_str());
+    std::printf("\ndual arm: left = %s, right = %s, shared joints:",
+                robot.dual_arm->left_name().c_str(), robot.dual_arm->right_name().c_str());
     if (robot.dual_arm->shared_q().empty()) std::printf(" none");
     for (int i : robot.dual_arm->shared_q()) std::printf(" %s", m.q_names()[i].c_str());
     std::printf("\n");
@@ -139,13 +144,16 @@ void print_robot(const Robot& robot) {
 
 Runner register_info(CLI::App& app) {
   auto options = std::make_shared<CommonOptions>();
-  CLI::App* cmd = app.add_subcommand("info", "joints (name, type, limits), chains and frames of a robot");
+  CLI::App* cmd =
+      app.add_subcommand("info", "joints (name, type, limits), chains and frames of a robot");
   add_common(*cmd, *options);
   return [options] {
     const RobotDescription d = load_robot_description(options->robot);
     if (d.kind == RobotKind::Pcr) {
       if (options->json) {
-        std::cout << nlohmann::json{{"robot", d.pcr->name}, {"kind", "pcr"}, {"source", d.source},
+        std::cout << nlohmann::json{{"robot", d.pcr->name},
+                                    {"kind", "pcr"},
+                                    {"source", d.source},
                                     {"pcr", pcr_json(*d.pcr)}}
                          .dump(2)
                   << "\n";
@@ -169,7 +177,8 @@ Runner register_robots(CLI::App& app) {
   return [json] {
     const auto names = bundled_robot_names();
     if (*json) {
-      std::cout << nlohmann::json{{"robot_dir", bundled_robot_dir()}, {"robots", names}}.dump(2) << "\n";
+      std::cout << nlohmann::json{{"robot_dir", bundled_robot_dir()}, {"robots", names}}.dump(2)
+                << "\n";
     } else {
       std::printf("bundled robots (%s):\n", bundled_robot_dir().c_str());
       for (const auto& n : names) std::printf("  %s\n", n.c_str());

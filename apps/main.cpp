@@ -25,7 +25,8 @@ int main(int argc, char** argv) {
       known += " " + cmd->get_name();
     }
     if (!found) {
-      std::cerr << "trajcal: error: unknown command '" << argv[1] << "' (commands:" << known << ")\n";
+      std::cerr << "trajcal: error: unknown command '" << argv[1] << "' (commands:" << known
+                << ")\n";
       return kExitBadInput;
     }
   }

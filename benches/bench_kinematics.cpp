@@ -60,7 +60,7 @@ struct DualCase {
 };
 
 struct Fixture {
-  ArmCase seed;                    // 7-DOF seed-arm
+  ArmCase seed;                            // 7-DOF seed-arm
   std::optional<ArmCase> seed_urdf_chain;  // the same arm as KDL sees it straight from URDF
   DualCase medarm;
   std::optional<DualCase> baxter;  // 14-DOF, when ../shared is present
@@ -72,9 +72,12 @@ DualCase make_dual(const trajcal::Model& model, const trajcal::DualArm& dual, co
   DualCase d{dual,
              compact_chain(kdl_chain(tree, dual.left().base_frame(), dual.left().tip_frame())),
              compact_chain(kdl_chain(tree, dual.right().base_frame(), dual.right().tip_frame())),
-             {}, {}, {}};
+             {},
+             {},
+             {}};
   for (size_t i = 0; i < kConfigs; ++i) {
-    d.q.push_back(trajcal::test::random_configuration(model.lower_limits(), model.upper_limits(), rng));
+    d.q.push_back(
+        trajcal::test::random_configuration(model.lower_limits(), model.upper_limits(), rng));
     Eigen::VectorXd ql(dual.left().dof()), qr(dual.right().dof());
     dual.left().extract(d.q.back(), ql);
     dual.right().extract(d.q.back(), qr);
@@ -114,8 +117,8 @@ std::unique_ptr<Fixture> make_fixture() {
 
   if (const auto baxter_urdf = trajcal::test::shared_file("robots/baxter/baxter.urdf")) {
     const trajcal::Model model = trajcal::load_urdf_file(*baxter_urdf);
-    const trajcal::DualArm dual(model, "left", trajcal::Chain(model, "base", "left_gripper"), "right",
-                                trajcal::Chain(model, "base", "right_gripper"));
+    const trajcal::DualArm dual(model, "left", trajcal::Chain(model, "base", "left_gripper"),
+                                "right", trajcal::Chain(model, "base", "right_gripper"));
     f->baxter = make_dual(model, dual, trajcal::test::kdl_tree_from_urdf_file(*baxter_urdf), rng);
   } else {
     std::cout << "../shared not found at " << trajcal::test::shared_dir()
@@ -144,9 +147,11 @@ std::unique_ptr<Fixture> make_fixture() {
       worst = std::max(worst, max_pose_error(R, F));
     }
   }
-  std::printf("sanity: trajcal vs KDL, worst pose difference %.3g over the benchmark configurations\n",
-              worst);
-  if (!(worst < 1e-9)) throw std::runtime_error("trajcal and KDL disagree; the benchmark would be meaningless");
+  std::printf(
+      "sanity: trajcal vs KDL, worst pose difference %.3g over the benchmark configurations\n",
+      worst);
+  if (!(worst < 1e-9))
+    throw std::runtime_error("trajcal and KDL disagree; the benchmark would be meaningless");
   return f;
 }
 
@@ -269,8 +274,12 @@ void dual_kdl(benchmark::State& state, const DualCase& d) {
     i = (i + 1) & (kConfigs - 1);
   }
 }
-void BM_DualArmFk_Trajcal(benchmark::State& state) { dual_trajcal(state, g_fixture->medarm); }
-void BM_DualArmFk_Kdl(benchmark::State& state) { dual_kdl(state, g_fixture->medarm); }
+void BM_DualArmFk_Trajcal(benchmark::State& state) {
+  dual_trajcal(state, g_fixture->medarm);
+}
+void BM_DualArmFk_Kdl(benchmark::State& state) {
+  dual_kdl(state, g_fixture->medarm);
+}
 void BM_BaxterDualArmFk_Trajcal(benchmark::State& state) {
   if (!g_fixture->baxter) return state.SkipWithError("../shared/robots/baxter not found");
   dual_trajcal(state, *g_fixture->baxter);
@@ -288,7 +297,8 @@ class CollectingReporter : public benchmark::ConsoleReporter {
   void ReportRuns(const std::vector<Run>& runs) override {
     for (const Run& run : runs) {
       if (run.error_occurred) continue;
-      const double ns = run.GetAdjustedRealTime() * 1e9 / benchmark::GetTimeUnitMultiplier(run.time_unit);
+      const double ns =
+          run.GetAdjustedRealTime() * 1e9 / benchmark::GetTimeUnitMultiplier(run.time_unit);
       const std::string name = run.run_name.function_name;
       if (run.run_type == Run::RT_Aggregate) {
         if (run.aggregate_name == "median") median_[name] = ns;
@@ -347,20 +357,24 @@ int main(int argc, char** argv) {
       {"all-frames FK 7-DOF", "BM_AllFramesFk_Trajcal", "BM_AllFramesFk_Kdl"},
       {"Jacobian 7-DOF", "BM_Jacobian_Trajcal", "BM_Jacobian_Kdl"},
       {"dual-arm FK medarm (2 x 8 joints, 15 q)", "BM_DualArmFk_Trajcal", "BM_DualArmFk_Kdl"},
-      {"dual-arm FK Baxter (2 x 7 joints, 14 q)", "BM_BaxterDualArmFk_Trajcal", "BM_BaxterDualArmFk_Kdl"},
+      {"dual-arm FK Baxter (2 x 7 joints, 14 q)", "BM_BaxterDualArmFk_Trajcal",
+       "BM_BaxterDualArmFk_Kdl"},
   };
   std::printf("\nSummary (real time per call; speed-up = KDL / trajcal)\n");
   for (const Pair& p : pairs) {
     const auto ours = reporter.ns(p.ours), kdl = reporter.ns(p.kdl);
     if (!ours || !kdl) continue;  // filtered out or skipped
-    std::printf("  %s: trajcal %.1f ns, KDL %.1f ns, speed-up %.1fx\n", p.label, *ours, *kdl, *kdl / *ours);
+    std::printf("  %s: trajcal %.1f ns, KDL %.1f ns, speed-up %.1fx\n", p.label, *ours, *kdl,
+                *kdl / *ours);
   }
   const auto ours = reporter.ns("BM_TipFk_Trajcal"), kdl = reporter.ns("BM_TipFk_Kdl");
   if (ours && kdl) {
     const bool fast = *ours <= 200.0, faster = *kdl / *ours >= 3.0;
-    std::printf("\nTarget (7-DOF tip FK <= 200 ns and >= 3x faster than KDL): %s (%.1f ns %s 200 ns, %.1fx %s 3x)\n",
-                fast && faster ? "PASS" : "MISS", *ours, fast ? "<=" : ">", *kdl / *ours,
-                faster ? ">=" : "<");
+    std::printf(
+        "\nTarget (7-DOF tip FK <= 200 ns and >= 3x faster than KDL): %s (%.1f ns %s 200 ns, %.1fx "
+        "%s 3x)\n",
+        fast && faster ? "PASS" : "MISS", *ours, fast ? "<=" : ">", *kdl / *ours,
+        faster ? ">=" : "<");
   }
   return 0;
 }

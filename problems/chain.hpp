@@ -76,7 +76,7 @@ class Chain {
   Eigen::Isometry3d walk(ChainData& data, const Eigen::Ref<const Eigen::VectorXd>& q,
                          bool link_frames) const;
   std::string base_frame_, tip_frame_;
-  Eigen::Isometry3d tip_offset_ = Eigen::Isometry3d::Identity();   // last child -> tip frame
+  Eigen::Isometry3d tip_offset_ = Eigen::Isometry3d::Identity();  // last child -> tip frame
   std::vector<ChainSegment> segments_;
   std::vector<int> q_indices_;
   std::vector<std::string> joint_names_;

@@ -11,7 +11,7 @@ inline void fast_sincos(double x, double& s, double& c) {
   constexpr double kInvPio2 = 6.36619772367581382433e-01;
   constexpr double kPio2Hi = 1.57079632673412561417e+00;  // first 33 bits of pi/2
   constexpr double kPio2Lo = 6.07710050650619224932e-11;  // pi/2 - kPio2Hi
-  if (!(std::fabs(x) < 823550.0)) {  // also NaN
+  if (!(std::fabs(x) < 823550.0)) {                       // also NaN
     s = std::sin(x);
     c = std::cos(x);
     return;
@@ -25,8 +25,8 @@ inline void fast_sincos(double x, double& s, double& c) {
               (-1.66666666666666324348e-01 +
                z * (8.33333333332248946124e-03 +
                     z * (-1.98412698298579493134e-04 +
-                         z * (2.75573137070700676789e-06 +
-                              z * (-2.50507602534068634195e-08 + z * 1.58969099521155010221e-10)))));
+                         z * (2.75573137070700676789e-06 + z * (-2.50507602534068634195e-08 +
+                                                                z * 1.58969099521155010221e-10)))));
   const double poly =
       z * z *
       (4.16666666666666019037e-02 +
@@ -38,10 +38,22 @@ inline void fast_sincos(double x, double& s, double& c) {
   const double w = 1.0 - hz;
   const double cr = w + (((1.0 - w) - hz) + poly);  // fdlibm's compensated 1 - z/2 + poly
   switch (static_cast<long>(n) & 3) {
-    case 0: s = sr; c = cr; break;
-    case 1: s = cr; c = -sr; break;
-    case 2: s = -sr; c = -cr; break;
-    default: s = -cr; c = sr; break;
+    case 0:
+      s = sr;
+      c = cr;
+      break;
+    case 1:
+      s = cr;
+      c = -sr;
+      break;
+    case 2:
+      s = -sr;
+      c = -cr;
+      break;
+    default:
+      s = -cr;
+      c = sr;
+      break;
   }
 }
 

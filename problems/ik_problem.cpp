@@ -17,7 +17,8 @@ Eigen::Matrix3d skew(const Eigen::Vector3d& v) {
   return S;
 }
 
-using RowJacobian = Eigen::Map<Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>>;
+using RowJacobian =
+    Eigen::Map<Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>>;
 
 bool is_rigid(const Eigen::Isometry3d& T) {
   return T.matrix().allFinite() &&
@@ -54,7 +55,8 @@ Eigen::Matrix3d so3_left_jacobian_inverse(const Eigen::Vector3d& phi) {
 void IkProblem::validate() const {
   const int n = num_variables();
   if (n == 0) throw Error("IK problem has no variables");
-  if (lower.size() != n || upper.size() != n) throw Error("IK problem: bounds do not match the variables");
+  if (lower.size() != n || upper.size() != n)
+    throw Error("IK problem: bounds do not match the variables");
   for (int i = 0; i < n; ++i)
     if (std::isnan(lower[i]) || std::isnan(upper[i]) || lower[i] > upper[i])
       throw Error("IK problem: bad bounds for '" + variable_names[i] + "'");
@@ -63,20 +65,23 @@ void IkProblem::validate() const {
     if (static_cast<int>(c.variable.size()) != c.chain.dof())
       throw Error("IK problem: chain '" + c.name + "' variable map has the wrong size");
     for (int v : c.variable)
-      if (v < 0 || v >= n) throw Error("IK problem: chain '" + c.name + "' maps outside the variables");
+      if (v < 0 || v >= n)
+        throw Error("IK problem: chain '" + c.name + "' maps outside the variables");
   }
   if (targets.empty() && !relative) throw Error("IK problem has no targets");
   for (size_t i = 0; i < targets.size(); ++i) {
     const IkTarget& t = targets[i];
     const std::string what = "IK target " + std::to_string(i + 1);
-    if (t.chain < 0 || t.chain >= static_cast<int>(chains.size())) throw Error(what + ": unknown chain");
+    if (t.chain < 0 || t.chain >= static_cast<int>(chains.size()))
+      throw Error(what + ": unknown chain");
     if (!is_rigid(t.pose)) throw Error(what + ": the pose is not a finite rigid transform");
-    if (!(t.position_weight > 0) || !(t.orientation_weight >= 0) || !std::isfinite(t.position_weight) ||
-        !std::isfinite(t.orientation_weight))
+    if (!(t.position_weight > 0) || !(t.orientation_weight >= 0) ||
+        !std::isfinite(t.position_weight) || !std::isfinite(t.orientation_weight))
       throw Error(what + ": weights must be finite, position weight > 0, orientation weight >= 0");
   }
   if (posture) {
-    if (posture->preferred.size() != n) throw Error("IK posture: preferred configuration has the wrong size");
+    if (posture->preferred.size() != n)
+      throw Error("IK posture: preferred configuration has the wrong size");
     if (!posture->preferred.allFinite() || !(posture->weight >= 0))
       throw Error("IK posture: non-finite preferred configuration or negative weight");
   }
@@ -85,7 +90,8 @@ void IkProblem::validate() const {
     if (relative->chain_a < 0 || relative->chain_a >= m || relative->chain_b < 0 ||
         relative->chain_b >= m || relative->chain_a == relative->chain_b)
       throw Error("IK relative-pose constraint: needs two different chains of the problem");
-    if (!is_rigid(relative->a_T_b)) throw Error("IK relative-pose constraint: not a rigid transform");
+    if (!is_rigid(relative->a_T_b))
+      throw Error("IK relative-pose constraint: not a rigid transform");
   }
   if (!(position_tolerance > 0) || !(orientation_tolerance > 0))
     throw Error("IK tolerances must be positive");
@@ -120,7 +126,8 @@ IkProblem IkProblem::dual(const DualArm& robot, const std::vector<std::string>& 
     IkChain c{arm == &robot.left() ? robot.left_name() : robot.right_name(), *arm, {}};
     for (int i = 0; i < arm->dof(); ++i) {
       const int v = static_cast<int>(
-          std::lower_bound(model_index.begin(), model_index.end(), arm->q_indices()[i]) - model_index.begin());
+          std::lower_bound(model_index.begin(), model_index.end(), arm->q_indices()[i]) -
+          model_index.begin());
       c.variable.push_back(v);
       p.lower[v] = arm->lower_limits()[i];
       p.upper[v] = arm->upper_limits()[i];
@@ -142,10 +149,13 @@ IkProblem IkProblem::dual_poses(const DualArm& robot, const std::vector<std::str
   return p;
 }
 
-IkProblem IkProblem::held_object(const DualArm& robot, const std::vector<std::string>& model_q_names,
-                                 const Eigen::Isometry3d& object, const Eigen::Isometry3d& grasp_left,
+IkProblem IkProblem::held_object(const DualArm& robot,
+                                 const std::vector<std::string>& model_q_names,
+                                 const Eigen::Isometry3d& object,
+                                 const Eigen::Isometry3d& grasp_left,
                                  const Eigen::Isometry3d& grasp_right) {
-  IkProblem p = dual_poses(robot, model_q_names, object * grasp_left.inverse(), object * grasp_right.inverse());
+  IkProblem p = dual_poses(robot, model_q_names, object * grasp_left.inverse(),
+                           object * grasp_right.inverse());
   IkRelativePose rel;
   rel.chain_a = 0;
   rel.chain_b = 1;
@@ -155,9 +165,9 @@ IkProblem IkProblem::held_object(const DualArm& robot, const std::vector<std::st
 }
 
 bool IkErrors::converged(const IkProblem& p) const {
-  return within_limits && position <= p.position_tolerance && orientation <= p.orientation_tolerance &&
-         relative_position <= p.position_tolerance && relative_orientation <= p.orientation_tolerance &&
-         min_clearance_margin >= 0.0;
+  return within_limits && position <= p.position_tolerance &&
+         orientation <= p.orientation_tolerance && relative_position <= p.position_tolerance &&
+         relative_orientation <= p.orientation_tolerance && min_clearance_margin >= 0.0;
 }
 
 // ---------------------------------------------------------------------------------------
@@ -202,12 +212,14 @@ const Eigen::Isometry3d& IkEvaluator::tip(int c, const Eigen::Ref<const Eigen::V
   return tip_[c];
 }
 
-void IkEvaluator::target_residuals(const Eigen::Ref<const Eigen::VectorXd>& x, double* r, double* J) {
+void IkEvaluator::target_residuals(const Eigen::Ref<const Eigen::VectorXd>& x, double* r,
+                                   double* J) {
   update(x, J != nullptr);
   int row = 0;
   for (const IkTarget& t : problem_->targets) {
     const Eigen::Isometry3d& T = tip_[t.chain];
-    Eigen::Map<Eigen::Vector3d>(r + row) = t.position_weight * (T.translation() - t.pose.translation());
+    Eigen::Map<Eigen::Vector3d>(r + row) =
+        t.position_weight * (T.translation() - t.pose.translation());
     if (J) RowJacobian(J + row * n_, 3, n_) = t.position_weight * jac_[t.chain].topRows<3>();
     if (t.kind == IkTargetKind::Pose) {
       const Eigen::Vector3d phi = rotation_log(T.linear() * t.pose.linear().transpose());
@@ -222,7 +234,8 @@ void IkEvaluator::target_residuals(const Eigen::Ref<const Eigen::VectorXd>& x, d
   }
 }
 
-void IkEvaluator::relative_residuals(const Eigen::Ref<const Eigen::VectorXd>& x, double* r, double* J) {
+void IkEvaluator::relative_residuals(const Eigen::Ref<const Eigen::VectorXd>& x, double* r,
+                                     double* J) {
   if (!problem_->relative) return;
   update(x, J != nullptr);
   const IkRelativePose& rel = *problem_->relative;
@@ -242,7 +255,8 @@ void IkEvaluator::relative_residuals(const Eigen::Ref<const Eigen::VectorXd>& x,
       so3_left_jacobian_inverse(phi) * RaT * (Jb.bottomRows<3>() - Ja.bottomRows<3>());
 }
 
-void IkEvaluator::posture_residuals(const Eigen::Ref<const Eigen::VectorXd>& x, double* r, double* J) const {
+void IkEvaluator::posture_residuals(const Eigen::Ref<const Eigen::VectorXd>& x, double* r,
+                                    double* J) const {
   if (!problem_->posture) return;
   const IkPosture& p = *problem_->posture;
   Eigen::Map<Eigen::VectorXd>(r, n_) = p.weight * (x - p.preferred);
@@ -253,7 +267,8 @@ void IkEvaluator::posture_residuals(const Eigen::Ref<const Eigen::VectorXd>& x, 
   }
 }
 
-void IkEvaluator::clearance_values(const Eigen::Ref<const Eigen::VectorXd>& x, double* d, double* J) const {
+void IkEvaluator::clearance_values(const Eigen::Ref<const Eigen::VectorXd>& x, double* d,
+                                   double* J) const {
   int row = 0;
   for (const auto& c : problem_->clearances) {
     c->evaluate(x, d + row, J ? J + row * n_ : nullptr);
@@ -268,13 +283,15 @@ IkErrors IkEvaluator::errors(const Eigen::Ref<const Eigen::VectorXd>& x) {
     const Eigen::Isometry3d& T = tip_[t.chain];
     e.position = std::max(e.position, (T.translation() - t.pose.translation()).norm());
     if (t.kind == IkTargetKind::Pose)
-      e.orientation = std::max(e.orientation, rotation_log(T.linear() * t.pose.linear().transpose()).norm());
+      e.orientation =
+          std::max(e.orientation, rotation_log(T.linear() * t.pose.linear().transpose()).norm());
   }
   if (problem_->relative) {
     const IkRelativePose& rel = *problem_->relative;
     const Eigen::Isometry3d rel_actual = tip_[rel.chain_a].inverse() * tip_[rel.chain_b];
     e.relative_position = (rel_actual.translation() - rel.a_T_b.translation()).norm();
-    e.relative_orientation = rotation_log(rel_actual.linear() * rel.a_T_b.linear().transpose()).norm();
+    e.relative_orientation =
+        rotation_log(rel_actual.linear() * rel.a_T_b.linear().transpose()).norm();
   }
   e.min_clearance_margin = std::numeric_limits<double>::infinity();
   if (clearance_rows_ > 0) {
@@ -286,7 +303,8 @@ IkErrors IkEvaluator::errors(const Eigen::Ref<const Eigen::VectorXd>& x) {
         e.min_clearance_margin = std::min(e.min_clearance_margin, d[row] - c->min_distance());
   }
   for (int i = 0; i < n_; ++i)
-    if (!(x[i] >= problem_->lower[i] - 1e-10 && x[i] <= problem_->upper[i] + 1e-10)) e.within_limits = false;
+    if (!(x[i] >= problem_->lower[i] - 1e-10 && x[i] <= problem_->upper[i] + 1e-10))
+      e.within_limits = false;
   return e;
 }
 

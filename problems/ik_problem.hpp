@@ -33,8 +33,8 @@ struct IkTarget {
   int chain = 0;  // index into IkProblem::chains
   IkTargetKind kind = IkTargetKind::Pose;
   Eigen::Isometry3d pose = Eigen::Isometry3d::Identity();  // tip in the chain's base frame
-  double position_weight = 1.0;     // 1/m
-  double orientation_weight = 1.0;  // 1/rad
+  double position_weight = 1.0;                            // 1/m
+  double orientation_weight = 1.0;                         // 1/rad
 };
 
 struct IkPosture {
@@ -99,8 +99,8 @@ struct IkProblem {
 
 // Errors of a candidate solution, for reports and convergence tests.
 struct IkErrors {
-  double position = 0.0;     // max over targets, m
-  double orientation = 0.0;  // max over pose targets, rad
+  double position = 0.0;                                       // max over targets, m
+  double orientation = 0.0;                                    // max over pose targets, rad
   double relative_position = 0.0, relative_orientation = 0.0;  // 0 without a constraint
   double min_clearance_margin = 0.0;  // min over clearances of d - d_min; +inf without
   bool within_limits = true;
@@ -138,10 +138,10 @@ class IkEvaluator {
   const IkProblem* problem_;
   int n_ = 0, target_rows_ = 0, clearance_rows_ = 0;
   std::vector<ChainData> data_;
-  std::vector<Eigen::Matrix<double, 6, Eigen::Dynamic>> jac_;  // per chain, 6 x num_variables
+  std::vector<Eigen::Matrix<double, 6, Eigen::Dynamic>> jac_;        // per chain, 6 x num_variables
   std::vector<Eigen::Matrix<double, 6, Eigen::Dynamic>> jac_chain_;  // per chain, 6 x dof
-  std::vector<Eigen::Isometry3d> tip_;                         // per chain
-  std::vector<Eigen::VectorXd> q_chain_;                       // per chain
+  std::vector<Eigen::Isometry3d> tip_;                               // per chain
+  std::vector<Eigen::VectorXd> q_chain_;                             // per chain
   Eigen::VectorXd last_x_;
   bool have_fk_ = false, have_jacobians_ = false;
 };

@@ -14,7 +14,7 @@ namespace trajcal {
 
 struct KinematicsData {
   explicit KinematicsData(const Model& model);
-  std::vector<Eigen::Isometry3d> link_pose;      // root -> link
+  std::vector<Eigen::Isometry3d> link_pose;       // root -> link
   std::vector<Eigen::Vector3d> joint_axis_world;  // per joint, after FK
   std::vector<Eigen::Vector3d> joint_origin_world;
 };

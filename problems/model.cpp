@@ -97,7 +97,8 @@ int Model::find_frame(const std::string& name) const {
 
 static std::string list_names(const std::vector<Frame>& frames, size_t max_names = 12) {
   std::ostringstream out;
-  for (size_t i = 0; i < frames.size() && i < max_names; ++i) out << (i ? ", " : "") << frames[i].name;
+  for (size_t i = 0; i < frames.size() && i < max_names; ++i)
+    out << (i ? ", " : "") << frames[i].name;
   if (frames.size() > max_names) out << ", ... (" << frames.size() << " in all)";
   return out.str();
 }
@@ -111,8 +112,8 @@ int Model::link(const std::string& name) const {
 int Model::frame(const std::string& name) const {
   const int i = find_frame(name);
   if (i < 0)
-    throw Error("robot '" + name_ + "' has no frame '" + name + "' (frames: " + list_names(frames_) +
-                ")");
+    throw Error("robot '" + name_ + "' has no frame '" + name +
+                "' (frames: " + list_names(frames_) + ")");
   return i;
 }
 
@@ -194,12 +195,14 @@ Model ModelBuilder::build() const {
     if (c == link_by_name.end()) throw Error(jw + " names unknown child link '" + pj.child + "'");
     if (parent_joint_of[c->second] >= 0)
       throw Error(where + ": link '" + pj.child + "' is the child of two joints ('" +
-                  joints_[parent_joint_of[c->second]].joint.name + "' and '" + pj.joint.name + "')");
+                  joints_[parent_joint_of[c->second]].joint.name + "' and '" + pj.joint.name +
+                  "')");
     parent_joint_of[c->second] = static_cast<int>(j);
     children[p->second].push_back(static_cast<int>(j));
     if (pj.joint.is_actuated()) {
       const double n = pj.joint.axis.norm();
-      if (!(n > 1e-12) || !pj.joint.axis.allFinite()) throw Error(jw + " has a zero or non-finite axis");
+      if (!(n > 1e-12) || !pj.joint.axis.allFinite())
+        throw Error(jw + " has a zero or non-finite axis");
       const JointLimits& l = pj.joint.limits;
       if (std::isnan(l.lower) || std::isnan(l.upper) || l.lower > l.upper)
         throw Error(jw + " has lower limit > upper limit");

@@ -28,9 +28,9 @@ struct JointLimits {
 };
 
 struct Inertial {
-  double mass = 0.0;                                    // kg
+  double mass = 0.0;                                         // kg
   Eigen::Isometry3d origin = Eigen::Isometry3d::Identity();  // link frame -> centre of mass frame
-  Eigen::Matrix3d inertia = Eigen::Matrix3d::Zero();    // kg m^2 about the COM, in the COM frame
+  Eigen::Matrix3d inertia = Eigen::Matrix3d::Zero();  // kg m^2 about the COM, in the COM frame
 };
 
 enum class GeometryType { Sphere, Box, Cylinder, Capsule, Mesh };
@@ -40,8 +40,8 @@ const char* to_string(GeometryType type);
 struct CollisionGeometry {
   GeometryType type = GeometryType::Sphere;
   Eigen::Isometry3d origin = Eigen::Isometry3d::Identity();  // link frame -> geometry frame
-  double radius = 0.0;                           // sphere, cylinder, capsule [m]
-  double length = 0.0;                           // cylinder, capsule (along local z) [m]
+  double radius = 0.0;                                       // sphere, cylinder, capsule [m]
+  double length = 0.0;                                 // cylinder, capsule (along local z) [m]
   Eigen::Vector3d box_size = Eigen::Vector3d::Zero();  // full edge lengths [m]
   std::string mesh_filename;
   Eigen::Vector3d mesh_scale = Eigen::Vector3d::Ones();

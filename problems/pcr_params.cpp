@@ -27,7 +27,8 @@ void PcrParameters::validate(const std::string& source) const {
   positive(beam.youngs_modulus, "beam.youngs_modulus");
   if (bases.size() < 2) throw Error(source + ": pcr.bases needs at least two arms");
   for (size_t i = 0; i < bases.size(); ++i)
-    if (!bases[i].allFinite()) throw Error(source + ": pcr.bases[" + std::to_string(i) + "] is not finite");
+    if (!bases[i].allFinite())
+      throw Error(source + ": pcr.bases[" + std::to_string(i) + "] is not finite");
   if (max_curvature * arm_length >= 2.0 * M_PI)
     throw Error(source + ": pcr.max_curvature * arm_length must stay below 2 pi (a full circle)");
 }

@@ -5,24 +5,23 @@
 #include <string>
 #include <vector>
 
-
 namespace trajcal {
 
 struct PcrBeam {
   std::string material = "1095 spring steel";
-  double thickness = 0.000508;  // m (0.020 in)
-  double width = 0.01905;       // m (0.75 in)
+  double thickness = 0.000508;    // m (0.020 in)
+  double width = 0.01905;         // m (0.75 in)
   double youngs_modulus = 200e9;  // Pa
 };
 
 struct PcrParameters {
   std::string name = "pcr";
-  double arm_length = 0.80;                // l [m]
-  std::vector<Eigen::Vector2d> bases;      // O_i in the robot frame [m]
-  double tendon_offset = 0.011;            // l_t [m]
-  double gear_ratio = 64.0;                // G
-  double spindle_radius = 0.011;           // r_m [m]
-  double max_curvature = 7.39;             // [1/m]
+  double arm_length = 0.80;            // l [m]
+  std::vector<Eigen::Vector2d> bases;  // O_i in the robot frame [m]
+  double tendon_offset = 0.011;        // l_t [m]
+  double gear_ratio = 64.0;            // G
+  double spindle_radius = 0.011;       // r_m [m]
+  double max_curvature = 7.39;         // [1/m]
   PcrBeam beam;
 
   int num_arms() const { return static_cast<int>(bases.size()); }

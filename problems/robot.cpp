@@ -40,7 +40,8 @@ namespace {
 // allocation-free.
 constexpr int kMaxChainDof = 64;
 
-Eigen::Isometry3d chain_pose_from_full(const Chain& chain, const Eigen::Ref<const Eigen::VectorXd>& q) {
+Eigen::Isometry3d chain_pose_from_full(const Chain& chain,
+                                       const Eigen::Ref<const Eigen::VectorXd>& q) {
   Eigen::Matrix<double, Eigen::Dynamic, 1, 0, kMaxChainDof, 1> qc(chain.dof());
   for (int i = 0; i < chain.dof(); ++i) qc[i] = q[chain.q_indices()[i]];
   return chain.tip_pose(qc);
@@ -141,9 +142,9 @@ std::string resolve_robot_path(const std::string& name_or_path) {
     return name_or_path;
   }
   for (const std::string& dir : search_dirs()) {
-    for (const fs::path& candidate :
-         {fs::path(dir) / (name_or_path + ".yaml"), fs::path(dir) / name_or_path / (name_or_path + ".yaml"),
-          fs::path(dir) / (name_or_path + ".urdf")}) {
+    for (const fs::path& candidate : {fs::path(dir) / (name_or_path + ".yaml"),
+                                      fs::path(dir) / name_or_path / (name_or_path + ".yaml"),
+                                      fs::path(dir) / (name_or_path + ".urdf")}) {
       if (fs::is_regular_file(candidate)) return candidate.string();
     }
   }
@@ -233,12 +234,14 @@ DhTable parse_dh(const YamlFile& file, const YAML::Node& dh, const std::string& 
   else if (convention == "modified" || convention == "craig")
     table.convention = DhConvention::Modified;
   else
-    throw Error(file.where(dh["convention"]) + ": dh.convention must be standard or modified (got '" +
-                convention + "')");
-  const std::string angle_unit = dh["angle_unit"] ? get_string(file, dh["angle_unit"], "dh.angle_unit") : "rad";
+    throw Error(file.where(dh["convention"]) +
+                ": dh.convention must be standard or modified (got '" + convention + "')");
+  const std::string angle_unit =
+      dh["angle_unit"] ? get_string(file, dh["angle_unit"], "dh.angle_unit") : "rad";
   if (angle_unit != "deg" && angle_unit != "rad")
     throw Error(file.where(dh["angle_unit"]) + ": dh.angle_unit must be deg or rad");
-  const std::string length_unit = dh["length_unit"] ? get_string(file, dh["length_unit"], "dh.length_unit") : "m";
+  const std::string length_unit =
+      dh["length_unit"] ? get_string(file, dh["length_unit"], "dh.length_unit") : "m";
   if (length_unit != "m" && length_unit != "mm")
     throw Error(file.where(dh["length_unit"]) + ": dh.length_unit must be m or mm");
   const double to_rad = angle_unit == "deg" ? M_PI / 180.0 : 1.0;
@@ -250,10 +253,13 @@ DhTable parse_dh(const YamlFile& file, const YAML::Node& dh, const std::string& 
     const YAML::Node j = joints[i];
     const std::string what = "dh.joints[" + std::to_string(i) + "]";
     check_keys(file, j, what,
-               {"name", "link", "type", "theta", "d", "a", "alpha", "lower", "upper", "velocity", "effort"});
+               {"name", "link", "type", "theta", "d", "a", "alpha", "lower", "upper", "velocity",
+                "effort"});
     DhRow row;
-    row.joint_name = j["name"] ? get_string(file, j["name"], what + ".name") : "joint" + std::to_string(i + 1);
-    row.link_name = j["link"] ? get_string(file, j["link"], what + ".link") : "link" + std::to_string(i + 1);
+    row.joint_name =
+        j["name"] ? get_string(file, j["name"], what + ".name") : "joint" + std::to_string(i + 1);
+    row.link_name =
+        j["link"] ? get_string(file, j["link"], what + ".link") : "link" + std::to_string(i + 1);
     const std::string type = j["type"] ? get_string(file, j["type"], what + ".type") : "revolute";
     if (type == "revolute")
       row.type = JointType::Revolute;
@@ -262,7 +268,8 @@ DhTable parse_dh(const YamlFile& file, const YAML::Node& dh, const std::string& 
     else if (type == "continuous")
       row.type = JointType::Continuous;
     else
-      throw Error(file.where(j["type"]) + ": " + what + ".type must be revolute, prismatic or continuous");
+      throw Error(file.where(j["type"]) + ": " + what +
+                  ".type must be revolute, prismatic or continuous");
     row.theta = number_or(file, j, "theta", 0.0, what) * to_rad;
     row.d = number_or(file, j, "d", 0.0, what) * to_m;
     row.a = number_or(file, j, "a", 0.0, what) * to_m;
@@ -270,7 +277,8 @@ DhTable parse_dh(const YamlFile& file, const YAML::Node& dh, const std::string& 
     const double q_unit = row.type == JointType::Prismatic ? to_m : to_rad;
     if (row.type != JointType::Continuous) {
       if (!j["lower"] || !j["upper"])
-        throw Error(file.where(j) + ": " + what + " (" + row.joint_name + ") needs lower and upper limits");
+        throw Error(file.where(j) + ": " + what + " (" + row.joint_name +
+                    ") needs lower and upper limits");
       row.limits.lower = get_number(file, j["lower"], what + ".lower") * q_unit;
       row.limits.upper = get_number(file, j["upper"], what + ".upper") * q_unit;
       if (row.limits.lower > row.limits.upper)
@@ -320,7 +328,8 @@ std::vector<NamedChain> leaf_chains(const Model& model) {
       mimic = mimic || model.joints()[j].is_mimic();
     }
     if (!moving || mimic) continue;
-    chains.push_back({model.links()[l].name, Chain(model, model.links()[0].name, model.links()[l].name)});
+    chains.push_back(
+        {model.links()[l].name, Chain(model, model.links()[0].name, model.links()[l].name)});
   }
   return chains;
 }
@@ -345,8 +354,9 @@ RobotDescription load_robot_yaml(const std::string& path) {
     throw Error(path + ":" + std::to_string(e.mark.line + 1) + ": invalid YAML: " + e.msg);
   }
   if (!root.IsMap()) throw Error(path + ": a robot file must be a YAML mapping");
-  check_keys(file, root, "robot file",
-             {"name", "description", "urdf", "srdf", "dh", "tool_frames", "chains", "dual_arm", "pcr"});
+  check_keys(
+      file, root, "robot file",
+      {"name", "description", "urdf", "srdf", "dh", "tool_frames", "chains", "dual_arm", "pcr"});
   RobotDescription out;
   out.source = path;
   const std::string name =
@@ -355,7 +365,8 @@ RobotDescription load_robot_yaml(const std::string& path) {
   if (root["pcr"]) {
     const YAML::Node p = root["pcr"];
     check_keys(file, p, "pcr",
-               {"arm_length", "bases", "tendon_offset", "gear_ratio", "spindle_radius", "max_curvature", "beam"});
+               {"arm_length", "bases", "tendon_offset", "gear_ratio", "spindle_radius",
+                "max_curvature", "beam"});
     PcrParameters pcr;
     pcr.name = name;
     pcr.arm_length = number_or(file, p, "arm_length", pcr.arm_length, "pcr");
@@ -369,14 +380,17 @@ RobotDescription load_robot_yaml(const std::string& path) {
       const YAML::Node b = p["bases"][i];
       if (!b.IsSequence() || b.size() != 2)
         throw Error(file.where(b) + ": pcr.bases[" + std::to_string(i) + "] must be [x, y]");
-      pcr.bases.emplace_back(get_number(file, b[0], "pcr.bases"), get_number(file, b[1], "pcr.bases"));
+      pcr.bases.emplace_back(get_number(file, b[0], "pcr.bases"),
+                             get_number(file, b[1], "pcr.bases"));
     }
     if (const YAML::Node beam = p["beam"]) {
       check_keys(file, beam, "pcr.beam", {"material", "thickness", "width", "youngs_modulus"});
-      if (beam["material"]) pcr.beam.material = get_string(file, beam["material"], "pcr.beam.material");
+      if (beam["material"])
+        pcr.beam.material = get_string(file, beam["material"], "pcr.beam.material");
       pcr.beam.thickness = number_or(file, beam, "thickness", pcr.beam.thickness, "pcr.beam");
       pcr.beam.width = number_or(file, beam, "width", pcr.beam.width, "pcr.beam");
-      pcr.beam.youngs_modulus = number_or(file, beam, "youngs_modulus", pcr.beam.youngs_modulus, "pcr.beam");
+      pcr.beam.youngs_modulus =
+          number_or(file, beam, "youngs_modulus", pcr.beam.youngs_modulus, "pcr.beam");
     }
     pcr.validate(path);
     out.kind = RobotKind::Pcr;
@@ -384,15 +398,22 @@ RobotDescription load_robot_yaml(const std::string& path) {
     return out;
   }
 
-  if (root["urdf"] && root["dh"]) throw Error(file.where(root["dh"]) + ": give either urdf or dh, not both");
+  if (root["urdf"] && root["dh"])
+    throw Error(file.where(root["dh"]) + ": give either urdf or dh, not both");
   Model model = [&] {
-    if (root["urdf"]) return load_urdf_file(relative_to(path, get_string(file, root["urdf"], "urdf")));
+    if (root["urdf"]) {
+      const std::string urdf = relative_to(path, get_string(file, root["urdf"], "urdf"));
+      if (!fs::is_regular_file(urdf))
+        throw Error(file.where(root["urdf"]) + ": urdf file '" + urdf + "' not found");
+      return load_urdf_file(urdf);
+    }
     if (root["dh"]) return model_from_dh(parse_dh(file, root["dh"], name));
     throw Error(path + ": a robot file needs one of urdf, dh or pcr");
   }();
 
   if (const YAML::Node tools = root["tool_frames"]) {
-    if (!tools.IsMap()) throw Error(file.where(tools) + ": tool_frames must be a mapping name: {parent, xyz, rpy}");
+    if (!tools.IsMap())
+      throw Error(file.where(tools) + ": tool_frames must be a mapping name: {parent, xyz, rpy}");
     for (const auto& kv : tools) {
       const std::string tool = kv.first.as<std::string>();
       const std::string what = "tool_frames." + tool;
@@ -400,9 +421,11 @@ RobotDescription load_robot_yaml(const std::string& path) {
       const std::string parent = get_string(file, kv.second["parent"], what + ".parent");
       const int parent_frame = model.find_frame(parent);
       if (parent_frame < 0)
-        throw Error(file.where(kv.second) + ": " + what + ": unknown parent frame '" + parent + "'");
+        throw Error(file.where(kv.second) + ": " + what + ": unknown parent frame '" + parent +
+                    "'");
       if (model.find_frame(tool) >= 0)
-        throw Error(file.where(kv.first) + ": tool frame '" + tool + "' clashes with an existing frame");
+        throw Error(file.where(kv.first) + ": tool frame '" + tool +
+                    "' clashes with an existing frame");
       const Frame& pf = model.frames()[parent_frame];
       model.add_frame(tool, pf.link,
                       pf.offset * make_pose(get_vec3(file, kv.second["xyz"], what + ".xyz"),
@@ -413,12 +436,18 @@ RobotDescription load_robot_yaml(const std::string& path) {
   Robot robot;
   robot.name = name;
   robot.source = path;
-  if (root["srdf"]) robot.srdf = load_srdf_file(relative_to(path, get_string(file, root["srdf"], "srdf")));
+  if (root["srdf"]) {
+    const std::string srdf = relative_to(path, get_string(file, root["srdf"], "srdf"));
+    if (!fs::is_regular_file(srdf))
+      throw Error(file.where(root["srdf"]) + ": srdf file '" + srdf + "' not found");
+    robot.srdf = load_srdf_file(srdf);
+  }
   auto shared = std::make_shared<const Model>(std::move(model));
   robot.model = shared;
 
   if (const YAML::Node chains = root["chains"]) {
-    if (!chains.IsMap()) throw Error(file.where(chains) + ": chains must be a mapping name: 'BASE -> TIP'");
+    if (!chains.IsMap())
+      throw Error(file.where(chains) + ": chains must be a mapping name: 'BASE -> TIP'");
     for (const auto& kv : chains) {
       const std::string chain_name = kv.first.as<std::string>();
       const auto [base, tip] = parse_chain_spec(file, kv.second, "chains." + chain_name);
@@ -480,7 +509,8 @@ RobotDescription load_robot_description(const std::string& name_or_path) {
 Robot load_robot(const std::string& name_or_path) {
   RobotDescription d = load_robot_description(name_or_path);
   if (d.kind != RobotKind::Kinematic)
-    throw Error("robot '" + name_or_path + "' is a continuum robot (PCR); this needs a serial or dual-arm robot");
+    throw Error("robot '" + name_or_path +
+                "' is a continuum robot (PCR); this needs a serial or dual-arm robot");
   return std::move(*d.robot);
 }
 

@@ -82,7 +82,7 @@ enum class RobotKind { Kinematic, Pcr };
 struct RobotDescription {
   RobotKind kind = RobotKind::Kinematic;
   std::string source;
-  std::optional<Robot> robot;       // kind == Kinematic
+  std::optional<Robot> robot;        // kind == Kinematic
   std::optional<PcrParameters> pcr;  // kind == Pcr
 };
 

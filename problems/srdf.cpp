@@ -47,7 +47,8 @@ Srdf load_srdf_string(const std::string& xml, const std::string& source) {
       for (const TiXmlElement* c = e->FirstChildElement(); c; c = c->NextSiblingElement()) {
         const std::string ctag = c->ValueStr();
         if (ctag == "chain")
-          group.chains.emplace_back(required(c, "base_link", source), required(c, "tip_link", source));
+          group.chains.emplace_back(required(c, "base_link", source),
+                                    required(c, "tip_link", source));
         else if (ctag == "joint")
           group.joints.push_back(required(c, "name", source));
         else if (ctag == "link")
@@ -66,7 +67,8 @@ Srdf load_srdf_string(const std::string& xml, const std::string& source) {
         char* end = nullptr;
         const double v = std::strtod(value.c_str(), &end);
         if (end == value.c_str() || *end != '\0' || !std::isfinite(v))
-          throw Error(source + ":" + std::to_string(c->Row()) + ": bad joint value '" + value + "'");
+          throw Error(source + ":" + std::to_string(c->Row()) + ": bad joint value '" + value +
+                      "'");
         state.joint_values[required(c, "name", source)] = v;
       }
       srdf.group_states.push_back(state);

@@ -3,13 +3,13 @@
 #include <console_bridge/console.h>
 #include <tinyxml.h>
 
+#include <urdf_parser/urdf_parser.h>
 #include <algorithm>
 #include <fstream>
 #include <map>
 #include <mutex>
 #include <set>
 #include <sstream>
-#include <urdf_parser/urdf_parser.h>
 
 #include "problems/error.hpp"
 
@@ -99,7 +99,8 @@ Model convert(const urdf::ModelInterface& urdf, const PrePass& pre, const std::s
       out.has_inertial = true;
       out.inertial.mass = in.mass;
       out.inertial.origin = to_isometry(in.origin);
-      out.inertial.inertia << in.ixx, in.ixy, in.ixz, in.ixy, in.iyy, in.iyz, in.ixz, in.iyz, in.izz;
+      out.inertial.inertia << in.ixx, in.ixy, in.ixz, in.ixy, in.iyy, in.iyz, in.ixz, in.iyz,
+          in.izz;
       if (!(in.mass >= 0.0))
         throw Error(at(source, pre.link_line, name) + ": link '" + name + "' has negative mass");
     }
@@ -202,9 +203,23 @@ Model load_urdf_string(const std::string& xml, const std::string& source) {
     console_bridge::restorePreviousOutputHandler();
   }
   if (!urdf) {
-    std::string why = handler.errors.empty() ? "urdfdom could not parse it" : handler.errors.front();
+    std::string why =
+        handler.errors.empty() ? "urdfdom could not parse it" : handler.errors.front();
     for (size_t i = 1; i < handler.errors.size() && i < 3; ++i) why += "; " + handler.errors[i];
-    throw Error(source + ": invalid URDF: " + why);
+    // urdfdom names joints and links in [brackets] but gives no line: find the first one.
+    std::string where = source;
+    for (size_t open = why.find('['); open != std::string::npos; open = why.find('[', open + 1)) {
+      const size_t close = why.find(']', open);
+      if (close == std::string::npos) break;
+      const std::string name = why.substr(open + 1, close - open - 1);
+      const std::string joint_at = at(source, pre.joint_line, name);
+      const std::string link_at = at(source, pre.link_line, name);
+      if (joint_at != source || link_at != source) {
+        where = joint_at != source ? joint_at : link_at;
+        break;
+      }
+    }
+    throw Error(where + ": invalid URDF: " + why);
   }
   return convert(*urdf, pre, source);
 }

@@ -73,15 +73,16 @@ KdlIk::KdlIk(const Chain& chain, KdlIkKind kind, double tolerance) : impl_(new I
   s.vel = std::make_unique<KDL::ChainIkSolverVel_pinv>(s.kdl);
   // TRAC-IK's comparison settings: 100 iterations per attempt, eps = the tolerance.
   if (kind == KdlIkKind::NewtonRaphsonJL)
-    s.nr = std::make_unique<KDL::ChainIkSolverPos_NR_JL>(s.kdl, s.q_min, s.q_max, *s.fk, *s.vel, 100, tolerance);
+    s.nr = std::make_unique<KDL::ChainIkSolverPos_NR_JL>(s.kdl, s.q_min, s.q_max, *s.fk, *s.vel,
+                                                         100, tolerance);
   else
     s.lma = std::make_unique<KDL::ChainIkSolverPos_LMA>(s.kdl, tolerance, 100);
 }
 
 KdlIk::~KdlIk() = default;
 
-KdlIkResult KdlIk::solve(const Eigen::Isometry3d& target, const Eigen::VectorXd& seed, double timeout_s,
-                         std::mt19937_64& rng) {
+KdlIkResult KdlIk::solve(const Eigen::Isometry3d& target, const Eigen::VectorXd& seed,
+                         double timeout_s, std::mt19937_64& rng) {
   Impl& s = *impl_;
   const int n = s.chain->dof();
   const auto start = std::chrono::steady_clock::now();
@@ -100,7 +101,8 @@ KdlIkResult KdlIk::solve(const Eigen::Isometry3d& target, const Eigen::VectorXd&
     bool within = true;
     for (int i = 0; i < n; ++i) {
       q[i] = s.q_out(i);
-      within = within && std::isfinite(q[i]) && q[i] >= s.q_min(i) - 1e-10 && q[i] <= s.q_max(i) + 1e-10;
+      within =
+          within && std::isfinite(q[i]) && q[i] >= s.q_min(i) - 1e-10 && q[i] <= s.q_max(i) + 1e-10;
     }
     if (within) {
       const Eigen::Isometry3d T = s.chain->tip_pose(q);
@@ -121,7 +123,8 @@ KdlIkResult KdlIk::solve(const Eigen::Isometry3d& target, const Eigen::VectorXd&
       s.q_init(i) = std::uniform_real_distribution<double>(lo, hi)(rng);
     }
   } while (std::chrono::steady_clock::now() < deadline);
-  best.time_us = std::chrono::duration<double, std::micro>(std::chrono::steady_clock::now() - start).count();
+  best.time_us =
+      std::chrono::duration<double, std::micro>(std::chrono::steady_clock::now() - start).count();
   return best;
 }
 

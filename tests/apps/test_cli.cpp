@@ -76,7 +76,8 @@ const char* kMedarmHome = "0 0 0 0 0 0 0 0 0 0 0 0 0 0 0";
 TEST(Cli, HelpListsCommands) {
   const Result r = run("--help");
   EXPECT_EQ(r.code, 0);
-  for (const char* cmd : {"info", "fk", "robots"}) EXPECT_NE(r.out.find(cmd), std::string::npos) << cmd;
+  for (const char* cmd : {"info", "fk", "robots"})
+    EXPECT_NE(r.out.find(cmd), std::string::npos) << cmd;
   for (const char* cmd : {"info", "fk", "robots"}) {
     const Result h = run(std::string(cmd) + " --help");
     EXPECT_EQ(h.code, 0) << cmd;
@@ -145,8 +146,12 @@ TEST(Cli, FkJsonSeedArmMatchesEq5) {
   const double D1 = 0.34, D2 = 0.2, D3 = 0.2, D4 = 0.4;
   const double s1 = std::sin(q[0]), c1 = std::cos(q[0]), s2 = std::sin(q[1]), c2 = std::cos(q[1]);
   const double s3 = std::sin(q[2]), c3 = std::cos(q[2]), s4 = std::sin(q[3]), c4 = std::cos(q[3]);
-  EXPECT_NEAR(p[0].get<double>(), D2 * s1 * s2 + D3 * s1 * s2 - D4 * (c4 * (c1 * s3 + s1 * c2 * c3) - s1 * s2 * s4), 1e-12);
-  EXPECT_NEAR(p[1].get<double>(), -D4 * (c4 * (s1 * s3 - c1 * c2 * c3) + c1 * s2 * s4) - D2 * c1 * s2 - D3 * c1 * s2, 1e-12);
+  EXPECT_NEAR(p[0].get<double>(),
+              D2 * s1 * s2 + D3 * s1 * s2 - D4 * (c4 * (c1 * s3 + s1 * c2 * c3) - s1 * s2 * s4),
+              1e-12);
+  EXPECT_NEAR(p[1].get<double>(),
+              -D4 * (c4 * (s1 * s3 - c1 * c2 * c3) + c1 * s2 * s4) - D2 * c1 * s2 - D3 * c1 * s2,
+              1e-12);
   EXPECT_NEAR(p[2].get<double>(), D1 + D2 * c2 + D3 * c2 + D4 * (c2 * s4 + s2 * c3 * c4), 1e-12);
   const auto& quat = j["frames"][0]["quaternion_wxyz"];
   double n = 0;
@@ -161,8 +166,9 @@ TEST(Cli, FkTextDefaultsToEveryChainAndAcceptsFramesAndChains) {
   EXPECT_NE(r.out.find("left_tool"), std::string::npos);
   EXPECT_NE(r.out.find("right_tool"), std::string::npos);
   EXPECT_NE(r.out.find("quaternion (w x y z)"), std::string::npos);
-  r = run(std::string("fk --robot medarm --json --chain torso:left_tool --frame right_tool --q \"") +
-          kMedarmHome + "\"");
+  r = run(
+      std::string("fk --robot medarm --json --chain torso:left_tool --frame right_tool --q \"") +
+      kMedarmHome + "\"");
   ASSERT_EQ(r.code, 0) << r.err;
   const auto j = nlohmann::json::parse(r.out);
   ASSERT_EQ(j["frames"].size(), 2u);
@@ -191,11 +197,15 @@ TEST(Cli, BadInputPaths) {
   expect_bad_input("fk --robot medarm --q \"0 0 0\"", "expected 15 joint values");
   expect_bad_input("fk --robot medarm --q \"0 0 0 0 0 nan 0 0 0 0 0 0 0 0 0\"", "not finite");
   expect_bad_input("fk --robot medarm --q \"0 0 0 0 0 inf 0 0 0 0 0 0 0 0 0\"", "left_joint5");
-  expect_bad_input("fk --robot medarm --q \"0 0 zero 0 0 0 0 0 0 0 0 0 0 0 0\"", "'zero' is not a number");
-  expect_bad_input(std::string("fk --robot medarm --chain nope --q \"") + kMedarmHome + "\"", "no chain 'nope'");
-  expect_bad_input(std::string("fk --robot medarm --frame nope --q \"") + kMedarmHome + "\"", "no frame 'nope'");
-  expect_bad_input(std::string("fk --robot medarm --chain left_tool:base --q \"") + kMedarmHome + "\"",
-                   "is not on the path");
+  expect_bad_input("fk --robot medarm --q \"0 0 zero 0 0 0 0 0 0 0 0 0 0 0 0\"",
+                   "'zero' is not a number");
+  expect_bad_input(std::string("fk --robot medarm --chain nope --q \"") + kMedarmHome + "\"",
+                   "no chain 'nope'");
+  expect_bad_input(std::string("fk --robot medarm --frame nope --q \"") + kMedarmHome + "\"",
+                   "no frame 'nope'");
+  expect_bad_input(
+      std::string("fk --robot medarm --chain left_tool:base --q \"") + kMedarmHome + "\"",
+      "is not on the path");
   expect_bad_input("fk --robot pcr --q \"0 0\"", "continuum robot");
   expect_bad_input("fk --robot medarm", "--q");
   expect_bad_input("info --robot medarm --no-such-flag", "no-such-flag");
@@ -205,10 +215,10 @@ TEST(Cli, BadInputPaths) {
 TEST(Cli, MalformedFilesNameFileAndLine) {
   const fs::path urdf = write("broken.urdf", "<robot name=\"r\">\n  <link name=\"a\">\n</robot>\n");
   expect_bad_input("info --robot " + urdf.string(), "broken.urdf:");
-  const fs::path missing_link = write(
-      "missing_link.urdf",
-      "<robot name=\"r\">\n<link name=\"a\"/>\n<joint name=\"j\" type=\"fixed\"><parent link=\"a\"/>"
-      "<child link=\"b\"/></joint>\n</robot>\n");
+  const fs::path missing_link = write("missing_link.urdf",
+                                      "<robot name=\"r\">\n<link name=\"a\"/>\n<joint name=\"j\" "
+                                      "type=\"fixed\"><parent link=\"a\"/>"
+                                      "<child link=\"b\"/></joint>\n</robot>\n");
   expect_bad_input("info --robot " + missing_link.string(), "missing_link.urdf");
   const fs::path yaml = write("broken.yaml", "name: x\nurdf: [unclosed\n");
   expect_bad_input("info --robot " + yaml.string(), "broken.yaml:");
@@ -216,7 +226,8 @@ TEST(Cli, MalformedFilesNameFileAndLine) {
   expect_bad_input("info --robot " + typo.string(), "typo.yaml:3: unknown key 'chians'");
   const fs::path no_urdf = write("no_urdf.yaml", "name: x\nurdf: does_not_exist.urdf\n");
   expect_bad_input("info --robot " + no_urdf.string(), "does_not_exist.urdf");
-  const fs::path bad_pcr = write("bad_pcr.yaml", "name: p\npcr:\n  arm_length: -1\n  bases: [[0, 0], [1, 0]]\n");
+  const fs::path bad_pcr =
+      write("bad_pcr.yaml", "name: p\npcr:\n  arm_length: -1\n  bases: [[0, 0], [1, 0]]\n");
   expect_bad_input("info --robot " + bad_pcr.string(), "arm_length");
   const fs::path empty = write("empty.urdf", "");
   expect_bad_input("info --robot " + empty.string(), "empty.urdf");
@@ -243,8 +254,8 @@ TEST(CliIk, RoundTripOnBothSolvers) {
   const std::string target = pose_of_seed_arm("0.3 -0.4 0.5 0.7 -0.2 0.1 0.9");
   for (const char* solver : {"ceres", "ipopt"}) {
     SCOPED_TRACE(solver);
-    const Result r = run(std::string("ik --robot seed-arm --json --timeout-ms 200 --solver ") + solver +
-                         " --target \"" + target + "\"");
+    const Result r = run(std::string("ik --robot seed-arm --json --timeout-ms 200 --solver ") +
+                         solver + " --target \"" + target + "\"");
     ASSERT_EQ(r.code, 0) << r.err << r.out;
     const auto j = nlohmann::json::parse(r.out);
     EXPECT_TRUE(j["success"].get<bool>());
@@ -259,7 +270,8 @@ TEST(CliIk, TextOutputNamesTheFigures) {
   const std::string target = pose_of_seed_arm("0.1 0.2 0.3 0.4 0.5 0.6 0.7");
   const Result r = run("ik --robot seed-arm --timeout-ms 200 --target \"" + target + "\"");
   ASSERT_EQ(r.code, 0) << r.err;
-  for (const char* s : {"success", "q [rad]", "position error", "orientation error", "iterations", "time"})
+  for (const char* s :
+       {"success", "q [rad]", "position error", "orientation error", "iterations", "time"})
     EXPECT_NE(r.out.find(s), std::string::npos) << s;
 }
 
@@ -275,9 +287,9 @@ TEST(CliIk, UnreachableTargetExitsOneWithClosestError) {
 TEST(CliIk, DualArmHeldObject) {
   const Result fk = run("fk --robot medarm --json --q ready");
   ASSERT_EQ(fk.code, 0);
-  const Result r = run(
-      "ik --robot medarm --json --timeout-ms 500 --object \"0.40 0.0 0.75 0 1 0 0\" "
-      "--grasp-left \"0 0.2 0.05 1 0 0 0\" --grasp-right \"0 -0.2 0.05 1 0 0 0\"");
+  const Result r =
+      run("ik --robot medarm --json --timeout-ms 500 --object \"0.40 0.0 0.75 0 1 0 0\" "
+          "--grasp-left \"0 0.2 0.05 1 0 0 0\" --grasp-right \"0 -0.2 0.05 1 0 0 0\"");
   ASSERT_EQ(r.code, 0) << r.err << r.out;
   const auto j = nlohmann::json::parse(r.out);
   EXPECT_EQ(j["q"].size(), 15u);
@@ -291,10 +303,13 @@ TEST(CliIk, BadTargets) {
   expect_bad_input("ik --robot seed-arm --target \"0 nan 0.5 1 0 0 0\"", "not finite");
   expect_bad_input("ik --robot medarm --target \"0 0 0.5 1 0 0 0\"", "--chain");
   expect_bad_input("ik --robot medarm --left \"0.4 0.2 0.8 0 1 0 0\"", "--right");
-  expect_bad_input("ik --robot seed-arm --left \"0.4 0.2 0.8 0 1 0 0\" --right \"0.4 0.2 0.8 0 1 0 0\"",
-                   "not a dual-arm robot");
-  expect_bad_input("ik --robot seed-arm --target \"0 0 0.5 1 0 0 0\" --seed \"0 0\"", "--seed: expected 7");
-  expect_bad_input("ik --robot seed-arm --target \"0 0 0.5 1 0 0 0\" --solver gurobi", "unknown IK solver");
+  expect_bad_input(
+      "ik --robot seed-arm --left \"0.4 0.2 0.8 0 1 0 0\" --right \"0.4 0.2 0.8 0 1 0 0\"",
+      "not a dual-arm robot");
+  expect_bad_input("ik --robot seed-arm --target \"0 0 0.5 1 0 0 0\" --seed \"0 0\"",
+                   "--seed: expected 7");
+  expect_bad_input("ik --robot seed-arm --target \"0 0 0.5 1 0 0 0\" --solver gurobi",
+                   "unknown IK solver");
 }
 
 TEST(CliIkBench, SmallRunPrintsEverySolverAsJson) {
@@ -308,7 +323,8 @@ TEST(CliIkBench, SmallRunPrintsEverySolverAsJson) {
     EXPECT_EQ(j["solvers"][s]["limit_violations"], 0);
   }
   EXPECT_GE(j["solvers"]["ceres"]["success_rate"].get<double>(), 0.9);
-  const Result dual = run("ik-bench --robot medarm --dual --samples 5 --json --quiet --solvers ceres");
+  const Result dual =
+      run("ik-bench --robot medarm --dual --samples 5 --json --quiet --solvers ceres");
   ASSERT_EQ(dual.code, 0) << dual.err;
   EXPECT_TRUE(nlohmann::json::parse(dual.out)["solvers"].contains("ceres"));
   expect_bad_input("ik-bench --robot seed-arm --seed-mode sideways", "--seed-mode");

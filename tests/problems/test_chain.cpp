@@ -57,7 +57,8 @@ TEST_P(ChainVsKdl, TipPoseAndFramesMatchKdl) {
     std::mt19937_64 rng(11);
     double worst = 0;
     for (int s = 0; s < kFkSamples; ++s) {
-      const Eigen::VectorXd q = random_configuration(chain.lower_limits(), chain.upper_limits(), rng);
+      const Eigen::VectorXd q =
+          random_configuration(chain.lower_limits(), chain.upper_limits(), rng);
       for (int i = 0; i < chain.dof(); ++i) q_kdl(i) = q[i];
       ASSERT_GE(fk.JntToCart(q_kdl, F), 0);
       ASSERT_GE(fk_compact.JntToCart(q_kdl, F_compact), 0);
@@ -80,8 +81,10 @@ TEST_P(ChainVsKdl, TipPoseAndFramesMatchKdl) {
         for (unsigned seg = 0; seg < kdl.getNrOfSegments(); ++seg) {
           if (kdl.getSegment(seg).getJoint().getType() == KDL::Joint::Fixed) continue;
           const Eigen::Isometry3d expected = to_eigen(kdl_frames[seg]);
-          ASSERT_LE(position_error(data.joint_frame[moving], expected), 1e-12) << "joint " << moving;
-          ASSERT_LE(rotation_error(data.joint_frame[moving], expected), 1e-12) << "joint " << moving;
+          ASSERT_LE(position_error(data.joint_frame[moving], expected), 1e-12)
+              << "joint " << moving;
+          ASSERT_LE(rotation_error(data.joint_frame[moving], expected), 1e-12)
+              << "joint " << moving;
           ++moving;
         }
         ASSERT_EQ(moving, chain.dof());
@@ -104,12 +107,15 @@ TEST_P(ChainVsKdl, JacobianMatchesKdl) {
     Eigen::Matrix<double, 6, Eigen::Dynamic> J(6, chain.dof());
     std::mt19937_64 rng(12);
     for (int s = 0; s < kKdlJacobianSamples; ++s) {
-      const Eigen::VectorXd q = random_configuration(chain.lower_limits(), chain.upper_limits(), rng);
+      const Eigen::VectorXd q =
+          random_configuration(chain.lower_limits(), chain.upper_limits(), rng);
       for (int i = 0; i < chain.dof(); ++i) q_kdl(i) = q[i];
       ASSERT_GE(jac_solver.JntToJac(q_kdl, J_kdl), 0);
       const Eigen::Isometry3d T = chain.jacobian(data, q, J);
       ASSERT_LE((J - to_eigen(J_kdl)).cwiseAbs().maxCoeff(), 1e-12)
-          << "sample " << s << "\nours =\n" << J << "\nKDL =\n" << to_eigen(J_kdl);
+          << "sample " << s << "\nours =\n"
+          << J << "\nKDL =\n"
+          << to_eigen(J_kdl);
       ASSERT_LE(position_error(T, chain.tip_pose(q)), 1e-12);
     }
   }
@@ -123,12 +129,14 @@ TEST_P(ChainVsKdl, JacobianMatchesFiniteDifferences) {
     Eigen::Matrix<double, 6, Eigen::Dynamic> J(6, chain.dof());
     std::mt19937_64 rng(13);
     for (int s = 0; s < kFdSamples; ++s) {
-      const Eigen::VectorXd q = random_configuration(chain.lower_limits(), chain.upper_limits(), rng);
+      const Eigen::VectorXd q =
+          random_configuration(chain.lower_limits(), chain.upper_limits(), rng);
       chain.jacobian(data, q, J);
-      const auto Jfd =
-          finite_difference_jacobian([&](const Eigen::VectorXd& qq) { return chain.tip_pose(qq); }, q);
-      ASSERT_LE((J - Jfd).cwiseAbs().maxCoeff(), 1e-7)
-          << "sample " << s << "\nours =\n" << J << "\nfinite differences =\n" << Jfd;
+      const auto Jfd = finite_difference_jacobian(
+          [&](const Eigen::VectorXd& qq) { return chain.tip_pose(qq); }, q);
+      ASSERT_LE((J - Jfd).cwiseAbs().maxCoeff(), 1e-7) << "sample " << s << "\nours =\n"
+                                                       << J << "\nfinite differences =\n"
+                                                       << Jfd;
     }
   }
 }
@@ -173,7 +181,8 @@ TEST(ChainConstruction, SubChainEqualsRelativeTreePose) {
     Eigen::VectorXd q_chain(chain.dof());
     std::mt19937_64 rng(15);
     for (int s = 0; s < 500; ++s) {
-      const Eigen::VectorXd q = random_configuration(model.lower_limits(), model.upper_limits(), rng);
+      const Eigen::VectorXd q =
+          random_configuration(model.lower_limits(), model.upper_limits(), rng);
       forward_kinematics(model, data, q);
       chain.extract(q, q_chain);
       for (int i = 0; i < chain.dof(); ++i) ASSERT_EQ(q_chain[i], q[chain.q_indices()[i]]);

@@ -44,8 +44,9 @@ TEST(CheckConfiguration, WrongCount) {
 }
 
 TEST(CheckConfiguration, NanAndInfNameTheJoint) {
-  for (double bad : {std::numeric_limits<double>::quiet_NaN(), std::numeric_limits<double>::infinity(),
-                     -std::numeric_limits<double>::infinity()}) {
+  for (double bad :
+       {std::numeric_limits<double>::quiet_NaN(), std::numeric_limits<double>::infinity(),
+        -std::numeric_limits<double>::infinity()}) {
     const Eigen::Vector3d q(0.0, bad, 0.0);
     const std::string msg =
         error_message_of([&] { check_configuration(q, kNames, kLower, kUpper, "--start"); });

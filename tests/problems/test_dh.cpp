@@ -23,14 +23,25 @@ namespace {
 constexpr int kSamples = 2000;
 constexpr double kTol = 1e-12;
 
-Eigen::Isometry3d Rz(double a) { return Eigen::Isometry3d(Eigen::AngleAxisd(a, Eigen::Vector3d::UnitZ())); }
-Eigen::Isometry3d Rx(double a) { return Eigen::Isometry3d(Eigen::AngleAxisd(a, Eigen::Vector3d::UnitX())); }
-Eigen::Isometry3d Tx(double v) { return Eigen::Isometry3d(Eigen::Translation3d(v, 0, 0)); }
-Eigen::Isometry3d Tz(double v) { return Eigen::Isometry3d(Eigen::Translation3d(0, 0, v)); }
+Eigen::Isometry3d Rz(double a) {
+  return Eigen::Isometry3d(Eigen::AngleAxisd(a, Eigen::Vector3d::UnitZ()));
+}
+Eigen::Isometry3d Rx(double a) {
+  return Eigen::Isometry3d(Eigen::AngleAxisd(a, Eigen::Vector3d::UnitX()));
+}
+Eigen::Isometry3d Tx(double v) {
+  return Eigen::Isometry3d(Eigen::Translation3d(v, 0, 0));
+}
+Eigen::Isometry3d Tz(double v) {
+  return Eigen::Isometry3d(Eigen::Translation3d(0, 0, v));
+}
 
 // A 7-DOF arm with non-zero a, d, alpha and theta offsets and one prismatic row (row 3).
 DhTable standard_table() {
-  struct R { double theta, d, a, alpha; bool prismatic; };
+  struct R {
+    double theta, d, a, alpha;
+    bool prismatic;
+  };
   const R rows[] = {
       {0.10, 0.30, 0.05, -M_PI / 2, false}, {-0.20, 0.00, 0.25, 0.30, false},
       {0.00, 0.10, 0.02, M_PI / 2, true},   {0.40, -0.05, 0.00, -M_PI / 2, false},
@@ -72,7 +83,9 @@ DhTable modified_from_standard(const DhTable& s) {
   return m;
 }
 
-Eigen::Isometry3d standard_offset(const DhRow& row) { return Tx(row.a) * Rx(row.alpha); }
+Eigen::Isometry3d standard_offset(const DhRow& row) {
+  return Tx(row.a) * Rx(row.alpha);
+}
 
 // Direct products of the DH matrices, frames 1..n.
 std::vector<Eigen::Isometry3d> direct_frames(const DhTable& t, const Eigen::VectorXd& q) {
@@ -189,7 +202,8 @@ TEST(DhTables, StandardModifiedUrdfAndKdlAgree) {
       const std::string at = "frame " + std::to_string(i + 1) + " sample " + std::to_string(s);
       const Eigen::VectorXd qi = q.head(i + 1);
       // The oracles agree with each other (sanity of the test itself).
-      expect_near(mod_direct[i] * standard_offset(std_table.rows[i]), std_direct[i], "regrouping " + at);
+      expect_near(mod_direct[i] * standard_offset(std_table.rows[i]), std_direct[i],
+                  "regrouping " + at);
       ASSERT_GE(fk_std.JntToCart(q_kdl, F, i + 1), 0);
       expect_near(to_eigen(F), std_direct[i], "KDL Frame::DH " + at);
       ASSERT_GE(fk_mod.JntToCart(q_kdl, F, i + 1), 0);
@@ -205,7 +219,8 @@ TEST(DhTables, StandardModifiedUrdfAndKdlAgree) {
                   mod_direct[i], "modified DH whole-tree FK " + at);
     }
     ASSERT_GE(fk_urdf.JntToCart(q_kdl, F), 0);
-    expect_near(to_eigen(F), mod_direct.back(), "KDL from the generated URDF, sample " + std::to_string(s));
+    expect_near(to_eigen(F), mod_direct.back(),
+                "KDL from the generated URDF, sample " + std::to_string(s));
     if (HasFailure()) break;
   }
 }
@@ -213,10 +228,12 @@ TEST(DhTables, StandardModifiedUrdfAndKdlAgree) {
 TEST(DhTables, StandardRowsAddAxisFramesThatChainsFoldAway) {
   const DhTable t = standard_table();
   const Model model = model_from_dh(t);
-  for (const DhRow& r : t.rows) EXPECT_GE(model.find_frame(r.joint_name + "_axis"), 0) << r.joint_name;
+  for (const DhRow& r : t.rows)
+    EXPECT_GE(model.find_frame(r.joint_name + "_axis"), 0) << r.joint_name;
   const Chain chain(model, "base", "link7");
   EXPECT_EQ(chain.dof(), 7);
-  EXPECT_EQ(chain.joint_names(), std::vector<std::string>({"j1", "j2", "j3", "j4", "j5", "j6", "j7"}));
+  EXPECT_EQ(chain.joint_names(),
+            std::vector<std::string>({"j1", "j2", "j3", "j4", "j5", "j6", "j7"}));
   ASSERT_EQ(chain.joint_types().size(), 7u);
   EXPECT_EQ(chain.joint_types()[2], JointType::Prismatic);
 }

@@ -49,7 +49,8 @@ TEST(So3, LogInvertsExpIncludingSmallAndLargeAngles) {
       Eigen::Vector3d phi(n(rng), n(rng), n(rng));
       phi = phi.normalized() * std::min(scale * std::abs(n(rng)) + 1e-12, 3.1);
       const Eigen::Matrix3d R = Eigen::AngleAxisd(phi.norm(), phi.normalized()).toRotationMatrix();
-      EXPECT_LT((rotation_log(R) - phi).norm(), 1e-12 * std::max(1.0, phi.norm())) << phi.transpose();
+      EXPECT_LT((rotation_log(R) - phi).norm(), 1e-12 * std::max(1.0, phi.norm()))
+          << phi.transpose();
     }
   }
 }
@@ -66,9 +67,10 @@ TEST(So3, LeftJacobianInverseMatchesFiniteDifferences) {
     const double h = 1e-6;
     for (int i = 0; i < 3; ++i) {
       const Eigen::Vector3d w = Eigen::Vector3d::Unit(i) * h;
-      numeric.col(i) = (rotation_log(Eigen::AngleAxisd(h, w.normalized()).toRotationMatrix() * R) -
-                        rotation_log(Eigen::AngleAxisd(-h, w.normalized()).toRotationMatrix() * R)) /
-                       (2 * h);
+      numeric.col(i) =
+          (rotation_log(Eigen::AngleAxisd(h, w.normalized()).toRotationMatrix() * R) -
+           rotation_log(Eigen::AngleAxisd(-h, w.normalized()).toRotationMatrix() * R)) /
+          (2 * h);
     }
     EXPECT_LT((numeric - so3_left_jacobian_inverse(phi)).norm(), 1e-7) << phi.transpose();
   }
@@ -95,7 +97,8 @@ TEST(IkEvaluator, TargetResidualJacobianMatchesFiniteDifferences) {
     eval.target_residuals(x, r.data(), J.data());
     IkEvaluator fd_eval(p);
     const RowMatrix numeric = numeric_jacobian(
-        [&](const Eigen::VectorXd& xx, double* out) { fd_eval.target_residuals(xx, out, nullptr); }, x, m);
+        [&](const Eigen::VectorXd& xx, double* out) { fd_eval.target_residuals(xx, out, nullptr); },
+        x, m);
     EXPECT_LT((numeric - J).cwiseAbs().maxCoeff(), 1e-6);
   }
 }
@@ -116,8 +119,10 @@ TEST(IkEvaluator, RelativeAndPostureResidualsOnDualArm) {
     RowMatrix J(6, n);
     eval.relative_residuals(x, r.data(), J.data());
     IkEvaluator fd_eval(p);
-    RowMatrix numeric = numeric_jacobian(
-        [&](const Eigen::VectorXd& xx, double* out) { fd_eval.relative_residuals(xx, out, nullptr); }, x, 6);
+    RowMatrix numeric =
+        numeric_jacobian([&](const Eigen::VectorXd& xx,
+                             double* out) { fd_eval.relative_residuals(xx, out, nullptr); },
+                         x, 6);
     EXPECT_LT((numeric - J).cwiseAbs().maxCoeff(), 1e-6);
 
     Eigen::VectorXd rp(n);
@@ -132,11 +137,13 @@ TEST(IkEvaluator, ZeroErrorAtFkOfTheSolutionAndRelativeOfHeldObject) {
   const Robot robot = load_robot("medarm");
   const DualArm& arms = *robot.dual_arm;
   std::mt19937_64 rng(13);
-  const Eigen::VectorXd q = test::random_configuration(robot.model->lower_limits(), robot.model->upper_limits(), rng);
+  const Eigen::VectorXd q =
+      test::random_configuration(robot.model->lower_limits(), robot.model->upper_limits(), rng);
   const Eigen::Isometry3d object = arms.left_pose(q) * random_pose(rng);
   const Eigen::Isometry3d grasp_left = arms.left_pose(q).inverse() * object;
   const Eigen::Isometry3d grasp_right = arms.right_pose(q).inverse() * object;
-  IkProblem p = IkProblem::held_object(arms, robot.model->q_names(), object, grasp_left, grasp_right);
+  IkProblem p =
+      IkProblem::held_object(arms, robot.model->q_names(), object, grasp_left, grasp_right);
   IkEvaluator eval(p);
   // Variables are the model configuration here (every model joint belongs to an arm).
   const IkErrors e = eval.errors(q);

@@ -2,9 +2,9 @@
 // TreeFkSolverPos_recursive (our own URDF -> KDL conversion) and central finite differences.
 #include <gtest/gtest.h>
 
-#include <kdl/treefksolverpos_recursive.hpp>
 #include <algorithm>
 #include <iostream>
+#include <kdl/treefksolverpos_recursive.hpp>
 #include <random>
 
 #include "problems/kinematics.hpp"
@@ -108,7 +108,8 @@ TEST_P(TreeKinematics, FrameJacobianColumnsOffThePathAreZero) {
       const Joint& joint = model.joints()[model.q_joints()[i]];
       if (!model.is_ancestor(joint.child_link, link) &&
           std::none_of(model.joints().begin(), model.joints().end(), [&](const Joint& j) {
-            return j.is_mimic() && j.mimic_joint == joint.name && model.is_ancestor(j.child_link, link);
+            return j.is_mimic() && j.mimic_joint == joint.name &&
+                   model.is_ancestor(j.child_link, link);
           })) {
         EXPECT_EQ(J.col(i).cwiseAbs().maxCoeff(), 0.0)
             << "frame " << model.frames()[f].name << " column " << joint.name;
@@ -130,7 +131,8 @@ TEST(TreeKinematicsBundled, FrameJacobianMatchesFiniteDifferences) {
     Eigen::Matrix<double, 6, Eigen::Dynamic> J(6, model.nq());
     std::mt19937_64 rng(8);
     for (int s = 0; s < kJacobianSamples; ++s) {
-      const Eigen::VectorXd q = random_configuration(model.lower_limits(), model.upper_limits(), rng);
+      const Eigen::VectorXd q =
+          random_configuration(model.lower_limits(), model.upper_limits(), rng);
       forward_kinematics(model, data, q);
       for (int f = 0; f < static_cast<int>(model.frames().size()); ++f) {
         frame_jacobian(model, data, f, J);

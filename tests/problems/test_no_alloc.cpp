@@ -73,7 +73,9 @@ int posix_memalign(void** out, size_t alignment, size_t size) {
   *out = p;
   return 0;
 }
-void free(void* p) { __libc_free(p); }
+void free(void* p) {
+  __libc_free(p);
+}
 }
 #else
 #define TRAJCAL_COUNT_MALLOC 0
@@ -107,30 +109,66 @@ void* counted_new_aligned_nothrow(std::size_t size, std::align_val_t al) noexcep
 }
 }  // namespace
 
-void* operator new(std::size_t size) { return counted_new(size); }
-void* operator new[](std::size_t size) { return counted_new(size); }
-void* operator new(std::size_t size, const std::nothrow_t&) noexcept { return counted_new_nothrow(size); }
-void* operator new[](std::size_t size, const std::nothrow_t&) noexcept { return counted_new_nothrow(size); }
-void* operator new(std::size_t size, std::align_val_t al) { return counted_new_aligned(size, al); }
-void* operator new[](std::size_t size, std::align_val_t al) { return counted_new_aligned(size, al); }
+void* operator new(std::size_t size) {
+  return counted_new(size);
+}
+void* operator new[](std::size_t size) {
+  return counted_new(size);
+}
+void* operator new(std::size_t size, const std::nothrow_t&) noexcept {
+  return counted_new_nothrow(size);
+}
+void* operator new[](std::size_t size, const std::nothrow_t&) noexcept {
+  return counted_new_nothrow(size);
+}
+void* operator new(std::size_t size, std::align_val_t al) {
+  return counted_new_aligned(size, al);
+}
+void* operator new[](std::size_t size, std::align_val_t al) {
+  return counted_new_aligned(size, al);
+}
 void* operator new(std::size_t size, std::align_val_t al, const std::nothrow_t&) noexcept {
   return counted_new_aligned_nothrow(size, al);
 }
 void* operator new[](std::size_t size, std::align_val_t al, const std::nothrow_t&) noexcept {
   return counted_new_aligned_nothrow(size, al);
 }
-void operator delete(void* p) noexcept { std::free(p); }
-void operator delete[](void* p) noexcept { std::free(p); }
-void operator delete(void* p, std::size_t) noexcept { std::free(p); }
-void operator delete[](void* p, std::size_t) noexcept { std::free(p); }
-void operator delete(void* p, const std::nothrow_t&) noexcept { std::free(p); }
-void operator delete[](void* p, const std::nothrow_t&) noexcept { std::free(p); }
-void operator delete(void* p, std::align_val_t) noexcept { std::free(p); }
-void operator delete[](void* p, std::align_val_t) noexcept { std::free(p); }
-void operator delete(void* p, std::size_t, std::align_val_t) noexcept { std::free(p); }
-void operator delete[](void* p, std::size_t, std::align_val_t) noexcept { std::free(p); }
-void operator delete(void* p, std::align_val_t, const std::nothrow_t&) noexcept { std::free(p); }
-void operator delete[](void* p, std::align_val_t, const std::nothrow_t&) noexcept { std::free(p); }
+void operator delete(void* p) noexcept {
+  std::free(p);
+}
+void operator delete[](void* p) noexcept {
+  std::free(p);
+}
+void operator delete(void* p, std::size_t) noexcept {
+  std::free(p);
+}
+void operator delete[](void* p, std::size_t) noexcept {
+  std::free(p);
+}
+void operator delete(void* p, const std::nothrow_t&) noexcept {
+  std::free(p);
+}
+void operator delete[](void* p, const std::nothrow_t&) noexcept {
+  std::free(p);
+}
+void operator delete(void* p, std::align_val_t) noexcept {
+  std::free(p);
+}
+void operator delete[](void* p, std::align_val_t) noexcept {
+  std::free(p);
+}
+void operator delete(void* p, std::size_t, std::align_val_t) noexcept {
+  std::free(p);
+}
+void operator delete[](void* p, std::size_t, std::align_val_t) noexcept {
+  std::free(p);
+}
+void operator delete(void* p, std::align_val_t, const std::nothrow_t&) noexcept {
+  std::free(p);
+}
+void operator delete[](void* p, std::align_val_t, const std::nothrow_t&) noexcept {
+  std::free(p);
+}
 
 #else
 #define TRAJCAL_COUNT_MALLOC 0
@@ -144,7 +182,9 @@ constexpr int kCalls = 1000;
 struct Counts {
   long news, mallocs;
 };
-Counts counts() { return {g_new_calls.load(), g_malloc_calls.load()}; }
+Counts counts() {
+  return {g_new_calls.load(), g_malloc_calls.load()};
+}
 
 // Runs f once to warm up, then kCalls times, and expects no allocation in the loop.
 template <class F>
@@ -153,14 +193,17 @@ void expect_no_allocation(const char* what, F&& f) {
   const Counts before = counts();
   for (int i = 0; i < kCalls; ++i) f(i);
   const Counts after = counts();
-  EXPECT_EQ(after.news - before.news, 0) << what << ": operator new calls in " << kCalls << " calls";
-  EXPECT_EQ(after.mallocs - before.mallocs, 0) << what << ": malloc calls in " << kCalls << " calls";
+  EXPECT_EQ(after.news - before.news, 0)
+      << what << ": operator new calls in " << kCalls << " calls";
+  EXPECT_EQ(after.mallocs - before.mallocs, 0)
+      << what << ": malloc calls in " << kCalls << " calls";
 }
 
 class NoAllocation : public ::testing::Test {
  protected:
   void SetUp() override {
-    if (!TRAJCAL_COUNT_ALLOCATIONS) GTEST_SKIP() << "allocation counting is off under AddressSanitizer";
+    if (!TRAJCAL_COUNT_ALLOCATIONS)
+      GTEST_SKIP() << "allocation counting is off under AddressSanitizer";
   }
 };
 
@@ -193,9 +236,8 @@ TEST_F(NoAllocation, TreeKinematics) {
     forward_kinematics(model, data, qs[i % qs.size()]);
     sink += data.link_pose.back().translation().x();
   });
-  expect_no_allocation("frame_pose", [&](int i) {
-    sink += frame_pose(model, data, i % nframes).translation().y();
-  });
+  expect_no_allocation(
+      "frame_pose", [&](int i) { sink += frame_pose(model, data, i % nframes).translation().y(); });
   expect_no_allocation("frame_jacobian", [&](int i) {
     frame_jacobian(model, data, (i % 2) ? tool : i % nframes, J);
     sink += J(0, 0);
@@ -247,7 +289,8 @@ TEST_F(NoAllocation, DualArmPoses) {
   std::mt19937_64 rng(3);
   std::vector<Eigen::VectorXd> qs;
   for (int i = 0; i < 16; ++i)
-    qs.push_back(random_configuration(robot.model->lower_limits(), robot.model->upper_limits(), rng));
+    qs.push_back(
+        random_configuration(robot.model->lower_limits(), robot.model->upper_limits(), rng));
   Eigen::Isometry3d left, right;
   double sink = 0;
   expect_no_allocation("DualArm::poses", [&](int i) {

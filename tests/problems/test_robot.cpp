@@ -82,7 +82,8 @@ TEST(RobotYaml, MissingUrdfIsNamed) {
 TEST(RobotYaml, UnknownKeyIsNamedWithLine) {
   TempDir dir;
   dir.write("small.urdf", kSmallUrdf);
-  const std::string path = dir.write("typo.yaml", "name: r\nurdf: small.urdf\nchians:\n  arm: base -> l2\n");
+  const std::string path =
+      dir.write("typo.yaml", "name: r\nurdf: small.urdf\nchians:\n  arm: base -> l2\n");
   const std::string msg = error_message_of([&] { load_robot(path); });
   EXPECT_TRUE(contains(msg, "typo.yaml:3")) << msg;
   EXPECT_TRUE(contains(msg, "chians")) << msg;
@@ -111,14 +112,15 @@ TEST(RobotYaml, ChainWhoseBaseIsNotAnAncestor) {
 TEST(RobotYaml, UrdfToolFramesAndChains) {
   TempDir dir;
   dir.write("small.urdf", kSmallUrdf);
-  const std::string path = dir.write("robot.yaml",
-                                     "name: small_robot\n"
-                                     "urdf: small.urdf\n"
-                                     "tool_frames:\n"
-                                     "  tool: {parent: l2, xyz: [0, 0, 0.1], rpy: [0, 0, 1.5707963267948966]}\n"
-                                     "chains:\n"
-                                     "  arm: base -> tool\n"
-                                     "  upper: l1 -> l2\n");
+  const std::string path =
+      dir.write("robot.yaml",
+                "name: small_robot\n"
+                "urdf: small.urdf\n"
+                "tool_frames:\n"
+                "  tool: {parent: l2, xyz: [0, 0, 0.1], rpy: [0, 0, 1.5707963267948966]}\n"
+                "chains:\n"
+                "  arm: base -> tool\n"
+                "  upper: l1 -> l2\n");
   const Robot robot = load_robot(path);
   EXPECT_EQ(robot.name, "small_robot");
   ASSERT_NE(robot.find_chain("arm"), nullptr);

@@ -22,13 +22,17 @@ constexpr double D1 = 0.340, D2 = 0.200, D3 = 0.200, D4 = 0.400;
 Eigen::Vector3d eq5(const Eigen::Ref<const Eigen::VectorXd>& q) {
   const double s1 = std::sin(q[0]), s2 = std::sin(q[1]), s3 = std::sin(q[2]), s4 = std::sin(q[3]);
   const double c1 = std::cos(q[0]), c2 = std::cos(q[1]), c3 = std::cos(q[2]), c4 = std::cos(q[3]);
-  const double px = D2 * s1 * s2 + D3 * s1 * s2 - D4 * (c4 * (c1 * s3 + s1 * c2 * c3) - s1 * s2 * s4);
-  const double py = -D4 * (c4 * (s1 * s3 - c1 * c2 * c3) + c1 * s2 * s4) - D2 * c1 * s2 - D3 * c1 * s2;
+  const double px =
+      D2 * s1 * s2 + D3 * s1 * s2 - D4 * (c4 * (c1 * s3 + s1 * c2 * c3) - s1 * s2 * s4);
+  const double py =
+      -D4 * (c4 * (s1 * s3 - c1 * c2 * c3) + c1 * s2 * s4) - D2 * c1 * s2 - D3 * c1 * s2;
   const double pz = D1 + D2 * c2 + D3 * c2 + D4 * (c2 * s4 + s2 * c3 * c4);
   return {px, py, pz};
 }
 
-double deg(double d) { return d * M_PI / 180.0; }
+double deg(double d) {
+  return d * M_PI / 180.0;
+}
 
 TEST(SeedArm, LimitsFromDesign) {
   const Robot robot = load_robot("seed-arm");
@@ -67,7 +71,8 @@ TEST(SeedArm, WristCentreEqualsEq5) {
         << "sample " << s << " q = " << q.transpose() << "\nours " << p.transpose() << "\nEq. 5 "
         << expected.transpose();
     forward_kinematics(model, data, q);
-    ASSERT_LE((frame_pose(model, data, link7).translation() - expected).cwiseAbs().maxCoeff(), 1e-12);
+    ASSERT_LE((frame_pose(model, data, link7).translation() - expected).cwiseAbs().maxCoeff(),
+              1e-12);
   }
   std::cout << "seed-arm: worst |p - Eq. 5| " << worst << " over " << kSamples << " samples\n";
 }
@@ -79,7 +84,8 @@ TEST(SeedArm, JointsFiveToSevenFormASphericalWrist) {
   for (int s = 0; s < 1000; ++s) {
     Eigen::VectorXd q = random_configuration(chain.lower_limits(), chain.upper_limits(), rng);
     const Eigen::Isometry3d T = chain.tip_pose(q);
-    const Eigen::VectorXd q2 = random_configuration(chain.lower_limits(), chain.upper_limits(), rng);
+    const Eigen::VectorXd q2 =
+        random_configuration(chain.lower_limits(), chain.upper_limits(), rng);
     q.tail(3) = q2.tail(3);
     const Eigen::Isometry3d T2 = chain.tip_pose(q);
     ASSERT_LE(position_error(T, T2), 1e-12) << "wrist joints move the wrist centre";
@@ -105,10 +111,12 @@ TEST(SeedArm, MedarmWristCentresEqualEq5) {
     ASSERT_GE(model.find_frame(wrist), 0) << wrist;
     const Chain chain(model, mount, wrist);
     ASSERT_EQ(chain.dof(), 7);
-    for (int i = 0; i < 7; ++i) EXPECT_EQ(chain.joint_names()[i], side + "_joint" + std::to_string(i + 1));
+    for (int i = 0; i < 7; ++i)
+      EXPECT_EQ(chain.joint_names()[i], side + "_joint" + std::to_string(i + 1));
     std::mt19937_64 rng(77);
     for (int s = 0; s < kSamples; ++s) {
-      const Eigen::VectorXd q = random_configuration(chain.lower_limits(), chain.upper_limits(), rng);
+      const Eigen::VectorXd q =
+          random_configuration(chain.lower_limits(), chain.upper_limits(), rng);
       const Eigen::Isometry3d T = chain.tip_pose(q);
       ASSERT_LE((T.translation() - eq5(q)).cwiseAbs().maxCoeff(), 1e-12) << "sample " << s;
       const Eigen::Isometry3d T_seed = seed_chain.tip_pose(q);
@@ -120,11 +128,13 @@ TEST(SeedArm, MedarmWristCentresEqualEq5) {
     const int mount_f = model.frame(mount), wrist_f = model.frame(wrist);
     Eigen::VectorXd q_arm(7);
     for (int s = 0; s < 1000; ++s) {
-      const Eigen::VectorXd q = random_configuration(model.lower_limits(), model.upper_limits(), rng2);
+      const Eigen::VectorXd q =
+          random_configuration(model.lower_limits(), model.upper_limits(), rng2);
       forward_kinematics(model, data, q);
       chain.extract(q, q_arm);
       const Eigen::Vector3d p =
-          (frame_pose(model, data, mount_f).inverse() * frame_pose(model, data, wrist_f)).translation();
+          (frame_pose(model, data, mount_f).inverse() * frame_pose(model, data, wrist_f))
+              .translation();
       ASSERT_LE((p - eq5(q_arm)).cwiseAbs().maxCoeff(), 1e-12) << "sample " << s;
     }
   }

@@ -1,12 +1,14 @@
 #include "tests/support/kdl_from_urdf.hpp"
 
-#include <stdexcept>
 #include <urdf_parser/urdf_parser.h>
+#include <stdexcept>
 
 namespace trajcal::test {
 namespace {
 
-KDL::Vector to_kdl(const urdf::Vector3& v) { return KDL::Vector(v.x, v.y, v.z); }
+KDL::Vector to_kdl(const urdf::Vector3& v) {
+  return KDL::Vector(v.x, v.y, v.z);
+}
 
 // urdfdom turns the text rpy into a quaternion (Rz(yaw) Ry(pitch) Rx(roll)). kdl_parser goes
 // back through getRPY() and KDL::Rotation::RPY(); near pitch = +-pi/2 (Baxter's and YuMi's
@@ -27,8 +29,7 @@ KDL::Joint to_kdl(const urdf::Joint& joint, const KDL::Frame& F_parent_jnt) {
     case urdf::Joint::PRISMATIC:
       return KDL::Joint(joint.name, F_parent_jnt.p, F_parent_jnt.M * to_kdl(joint.axis),
                         KDL::Joint::TransAxis);
-    case urdf::Joint::FIXED:
-      return KDL::Joint(joint.name, KDL::Joint::Fixed);
+    case urdf::Joint::FIXED: return KDL::Joint(joint.name, KDL::Joint::Fixed);
     default:
       throw std::runtime_error("kdl_from_urdf: joint '" + joint.name +
                                "' has a type KDL cannot represent (floating/planar)");
@@ -38,11 +39,13 @@ KDL::Joint to_kdl(const urdf::Joint& joint, const KDL::Frame& F_parent_jnt) {
 void add_children(const urdf::Link& link, KDL::Tree& tree) {
   for (const urdf::LinkSharedPtr& child : link.child_links) {
     const urdf::JointSharedPtr& joint = child->parent_joint;
-    if (!joint) throw std::runtime_error("kdl_from_urdf: link '" + child->name + "' has no parent joint");
+    if (!joint)
+      throw std::runtime_error("kdl_from_urdf: link '" + child->name + "' has no parent joint");
     const KDL::Frame F_parent_jnt = to_kdl(joint->parent_to_joint_origin_transform);
     const KDL::Segment segment(child->name, to_kdl(*joint, F_parent_jnt), F_parent_jnt);
     if (!tree.addSegment(segment, link.name))
-      throw std::runtime_error("kdl_from_urdf: cannot hook '" + child->name + "' to '" + link.name + "'");
+      throw std::runtime_error("kdl_from_urdf: cannot hook '" + child->name + "' to '" + link.name +
+                               "'");
     add_children(*child, tree);
   }
 }
@@ -126,17 +129,18 @@ KDL::Chain kdl_chain_from_dh(const trajcal::DhTable& table) {
       throw std::runtime_error("kdl_chain_from_dh: fixed DH rows are not supported");
     if (table.convention == trajcal::DhConvention::Standard) {
       chain.addSegment(KDL::Segment(
-          row.link_name, KDL::Joint(row.joint_name, prismatic ? KDL::Joint::TransZ : KDL::Joint::RotZ),
+          row.link_name,
+          KDL::Joint(row.joint_name, prismatic ? KDL::Joint::TransZ : KDL::Joint::RotZ),
           KDL::Frame::DH(row.a, row.alpha, row.d, row.theta)));
     } else {
       const KDL::Frame F = KDL::Frame::DH_Craig1989(row.a, row.alpha, row.d, row.theta);
       const KDL::Vector origin(row.a, 0, 0);
       const KDL::Vector axis = KDL::Rotation::RotX(row.alpha) * KDL::Vector(0, 0, 1);
-      chain.addSegment(KDL::Segment(
-          row.link_name,
-          KDL::Joint(row.joint_name, origin, axis,
-                     prismatic ? KDL::Joint::TransAxis : KDL::Joint::RotAxis),
-          F));
+      chain.addSegment(
+          KDL::Segment(row.link_name,
+                       KDL::Joint(row.joint_name, origin, axis,
+                                  prismatic ? KDL::Joint::TransAxis : KDL::Joint::RotAxis),
+                       F));
     }
   }
   return chain;

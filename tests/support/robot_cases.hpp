@@ -28,15 +28,23 @@ struct UrdfRobotCase {
 };
 
 // Short names in test listings instead of a byte dump.
-inline void PrintTo(const UrdfRobotCase& c, std::ostream* os) { *os << c.label; }
+inline void PrintTo(const UrdfRobotCase& c, std::ostream* os) {
+  *os << c.label;
+}
 
 inline std::vector<UrdfRobotCase> urdf_robot_cases() {
   return {
-      {"medarm", "robots/medarm/medarm.urdf", true,
+      {"medarm",
+       "robots/medarm/medarm.urdf",
+       true,
        {{"base", "left_tool"}, {"base", "right_tool"}}},
-      {"baxter", "robots/baxter/baxter.urdf", false,
+      {"baxter",
+       "robots/baxter/baxter.urdf",
+       false,
        {{"base", "left_gripper"}, {"base", "right_gripper"}}},
-      {"yumi", "robots/yumi/yumi.urdf", false,
+      {"yumi",
+       "robots/yumi/yumi.urdf",
+       false,
        {{"yumi_body", "gripper_l_base"}, {"yumi_body", "gripper_r_base"}}},
   };
 }

@@ -65,7 +65,8 @@ std::string error_message_of(F&& f) {
 // True when `message` contains "<file>:<digits>" (a file:line location).
 inline bool has_file_line(const std::string& message, const std::string& file) {
   const std::string prefix = file + ":";
-  for (size_t at = message.find(prefix); at != std::string::npos; at = message.find(prefix, at + 1)) {
+  for (size_t at = message.find(prefix); at != std::string::npos;
+       at = message.find(prefix, at + 1)) {
     const size_t digit = at + prefix.size();
     if (digit < message.size() && message[digit] >= '0' && message[digit] <= '9') return true;
   }

@@ -1,10 +1,10 @@
 #include "tests/support/test_support.hpp"
 
+#include <urdf_parser/urdf_parser.h>
 #include <cmath>
 #include <filesystem>
 #include <kdl/chain.hpp>
 #include <stdexcept>
-#include <urdf_parser/urdf_parser.h>
 
 #ifndef TRAJCAL_SHARED_DIR
 #error "TRAJCAL_SHARED_DIR must be defined by CMake"
@@ -15,8 +15,12 @@
 
 namespace trajcal::test {
 
-std::string shared_dir() { return TRAJCAL_SHARED_DIR; }
-std::string examples_dir() { return TRAJCAL_EXAMPLES_DIR; }
+std::string shared_dir() {
+  return TRAJCAL_SHARED_DIR;
+}
+std::string examples_dir() {
+  return TRAJCAL_EXAMPLES_DIR;
+}
 
 std::optional<std::string> shared_file(const std::string& relative) {
   const std::filesystem::path path = std::filesystem::path(shared_dir()) / relative;
@@ -91,11 +95,13 @@ std::map<std::string, MimicInfo> urdf_mimic_joints(const std::string& urdf_path)
   std::map<std::string, MimicInfo> out;
   for (const auto& [name, joint] : model->joints_)
     if (joint->mimic)
-      out[name] = MimicInfo{joint->mimic->joint_name, joint->mimic->multiplier, joint->mimic->offset};
+      out[name] =
+          MimicInfo{joint->mimic->joint_name, joint->mimic->multiplier, joint->mimic->offset};
   return out;
 }
 
-JointValueMap::JointValueMap(std::vector<std::string> q_names, std::map<std::string, MimicInfo> mimic)
+JointValueMap::JointValueMap(std::vector<std::string> q_names,
+                             std::map<std::string, MimicInfo> mimic)
     : q_names_(std::move(q_names)), mimic_(std::move(mimic)) {
   for (size_t i = 0; i < q_names_.size(); ++i) index_[q_names_[i]] = static_cast<int>(i);
 }
@@ -107,7 +113,8 @@ double JointValueMap::value(const std::string& joint, const Eigen::VectorXd& q) 
   throw std::runtime_error("JointValueMap: no configuration entry for joint '" + joint + "'");
 }
 
-void JointValueMap::tree_q(const KDL::Tree& tree, const Eigen::VectorXd& q, KDL::JntArray& out) const {
+void JointValueMap::tree_q(const KDL::Tree& tree, const Eigen::VectorXd& q,
+                           KDL::JntArray& out) const {
   if (out.rows() != tree.getNrOfJoints()) out.resize(tree.getNrOfJoints());
   for (const auto& [name, element] : tree.getSegments()) {
     const KDL::Joint& joint = GetTreeElementSegment(element).getJoint();
