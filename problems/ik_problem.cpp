@@ -185,6 +185,7 @@ IkEvaluator::IkEvaluator(const IkProblem& problem) : problem_(&problem) {
     q_chain_.emplace_back(c.chain.dof());
   }
   last_x_ = Eigen::VectorXd::Constant(n_, std::nan(""));
+  clearance_scratch_.resize(clearance_rows_);
 }
 
 void IkEvaluator::update(const Eigen::Ref<const Eigen::VectorXd>& x, bool jacobians) {
@@ -295,7 +296,7 @@ IkErrors IkEvaluator::errors(const Eigen::Ref<const Eigen::VectorXd>& x) {
   }
   e.min_clearance_margin = std::numeric_limits<double>::infinity();
   if (clearance_rows_ > 0) {
-    std::vector<double> d(clearance_rows_);  // reporting path, not the solver loop
+    std::vector<double>& d = clearance_scratch_;
     clearance_values(x, d.data(), nullptr);
     int row = 0;
     for (const auto& c : problem_->clearances)

@@ -143,6 +143,7 @@ class IkEvaluator {
   std::vector<Eigen::Isometry3d> tip_;                               // per chain
   std::vector<Eigen::VectorXd> q_chain_;                             // per chain
   Eigen::VectorXd last_x_;
+  std::vector<double> clearance_scratch_;  // sized once: errors() stays allocation-free
   bool have_fk_ = false, have_jacobians_ = false;
 };
 

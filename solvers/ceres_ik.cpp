@@ -1,15 +1,15 @@
 // Ceres backend of the IK problem (solvers/ik_solver.hpp).
 //
 // Formulation. One dense residual block over one parameter block x (num_variables()):
-//   r = [ target residuals                      IkEvaluator::target_residuals (weighted)
-//         kRelativeWeight * relative residuals  when the problem has a relative-pose constraint
-//         posture residuals                     when the problem has a posture objective
-//         clearance penalties ]                 one row per clearance constraint
+//   r = [ target residuals          IkEvaluator::target_residuals (weighted)
+//         w_rel * relative residuals when the problem has a relative-pose constraint
+//         posture residuals         when the problem has a posture objective
+//         clearance penalties ]     one row per clearance constraint
 // with the analytic Jacobian from IkEvaluator (row-major residuals x variables: exactly the
 // layout Ceres wants). No numeric differentiation anywhere.
 //
-// Ceres has no general constraints, so the relative-pose constraint is a heavily weighted
-// residual, and each minimum-clearance constraint d_i(q) >= d_min becomes the one-sided penalty
+// Ceres has no general constraints, so the relative-pose constraint is a weighted residual
+// and each minimum-clearance constraint d_i(q) >= d_min becomes the one-sided penalty
 //   p_i = kClearanceWeight * max(0, d_min + kClearanceMargin - d_i(q))
 // (its square is C^1; zero wherever the constraint holds with the margin; Jacobian
 // -kClearanceWeight * grad d_i while active, 0 otherwise). The small margin makes the
@@ -25,9 +25,28 @@
 // IkErrors::converged holds at the current iterate (so LM never iterates past the tolerance),
 // when the deadline has passed (SOLVER_ABORT), or when the attempt stagnates in a local
 // minimum (then a restart is cheaper than more iterations). Ceres' own convergence tests are
-// set tight (1e-16) so they never stop an attempt above the tolerance. With a posture
-// objective a converged attempt is then polished by a second, Gauss-Newton-like Solve that
-// keeps lowering the posture cost while every tolerance still holds.
+// set tight (1e-16) so they never stop an attempt above the tolerance. The callback keeps its
+// own copy of the latest iterate: Ceres restores the start point after SOLVER_ABORT.
+//
+// Posture. The posture is a secondary objective: among the configurations that meet every
+// tolerance, prefer the one closest to the preferred configuration. Its weight is capped at
+// kPostureWeightCap * sqrt(min tolerance) (3e-4 for 1e-5 tolerances) so that the weighted
+// least-squares optimum still meets the tolerances. Such a small weight guides the search but
+// moves a solution along its self-motion manifold only very slowly (its curvature w^2 is tiny
+// next to Marquardt's diag(J^T J)), so a converged attempt is polished in two more Solves:
+// "pull" with the posture weighted kPullPostureWeight (which leaves the tolerances), then
+// re-project with the capped weight until every tolerance holds again. The polished point is
+// kept when it meets every tolerance and is closer to the preferred configuration.
+//
+// Relative-pose weight. A solution is accepted only when the relative-pose error meets the
+// tolerances, so for a found solution the constraint holds like a hard one whatever w_rel is;
+// w_rel only shapes the path and the best effort. A large w_rel makes the search stiff (a
+// penalty method's ill-conditioning: LM must creep along the curved constraint manifold): on
+// medarm held-object tasks w_rel = 100 solved 93 % within 20 ms (median 2.5 ms), w_rel = 1
+// 100 % (median 0.2 ms). So the search uses w_rel = 1, and only when no solution was found
+// does a final refinement from the best attempt use w_rel = kRelativeWeight (100) in the
+// last kRefinementShare of the budget, so that an infeasible task returns a best effort that
+// keeps the relative pose (a held object stays held) and gives up the targets instead.
 //
 // Attempts. Attempt 1 starts from the seed clamped into the bounds, later ones from uniform
 // random configurations within the bounds (seed +- pi for unbounded joints), drawn from a
@@ -37,13 +56,16 @@
 // solution equals the seed). With no solution the result is NotConverged with the lowest-cost
 // attempt as best effort.
 //
-// Tuning (measured on seed-arm, Baxter and YuMi; see the IK issue report): the LM diagonal is
-// Marquardt's diag(J^T J), which makes the iterates invariant to column scaling, so Jacobi
-// scaling is off (it only costs time); a small initial trust region (10) beats a large one
-// because the first steps from a far start are otherwise too long; Ceres' projected line
-// search for bounded problems is off (it doubles the Jacobian evaluations per iteration and
-// allocates, for no gain here); Ceres costs about 4 us per LM iteration and 4-5 us per Solve
-// on top of the kinematics (0.4 us per residual + Jacobian evaluation of a 7-joint arm).
+// Tuning (seed-arm, Baxter and YuMi, TRAC-IK protocol; numbers in the IK issue report). The
+// LM diagonal is Marquardt's diag(J^T J), which makes the iterates invariant to column scaling,
+// so Jacobi scaling is off (it only costs time). A small initial trust region (10) beats a
+// large one (1e4 needs ~2x the iterations here: the first steps from a far start overshoot).
+// Ceres' projected line search for bounded problems is off: it doubles the Jacobian
+// evaluations per iteration and allocates, for no gain. The step-quality stagnation rule cuts
+// the mean time by ~25 % on seed-arm and by half on Baxter and YuMi. Dense normal
+// Cholesky is ~15 % faster per iteration than dense QR on these tiny systems. What is left is
+// Ceres' own overhead: ~5 us per solve() that converges at the seed (one Solve, 0 iterations)
+// and ~3.5-4 us per LM iteration, against 0.36 us for the residual + Jacobian of a 7-joint arm.
 #include <ceres/ceres.h>
 
 #include <algorithm>
@@ -65,11 +87,16 @@ namespace {
 
 using Clock = std::chrono::steady_clock;
 
-constexpr double kRelativeWeight = 100.0;   // relative-pose residual weight (1/m, 1/rad)
+// Relative-pose residual weight (1/m, 1/rad): 1 while searching, kRelativeWeight in the
+// best-effort refinement (see the file comment).
+constexpr double kSearchRelativeWeight = 1.0;
+constexpr double kRelativeWeight = 100.0;
+constexpr double kRefinementShare = 0.1;  // of the budget, reserved for that refinement
 constexpr double kClearanceWeight = 100.0;  // clearance penalty weight (1/m)
 constexpr double kClearanceMargin = 1e-5;   // m: the penalty starts this far above d_min
 constexpr double kInitialTrustRegion = 10.0;
-constexpr double kPolishTrustRegion = 1e8;  // posture polish: (almost) Gauss-Newton steps
+constexpr double kPostureWeightCap = 0.1;    // times sqrt(tolerance)
+constexpr double kPullPostureWeight = 0.1;   // posture weight of the polish's pull
 // Stagnation: an attempt is abandoned when its cost has not halved within kStagnationWindow
 // iterations, or when kLowRhoCount consecutive iterations had a step quality (actual / model
 // cost decrease) below kLowRho. Converging LM steps have a quality near 1 and cut the cost by
@@ -102,13 +129,19 @@ class IkCostFunction final : public ceres::CostFunction {
     if (relative_rows_ > 0) {
       double* Jr = J ? J + row * n_ : nullptr;
       eval_.relative_residuals(x, residuals + row, Jr);
-      for (int i = 0; i < relative_rows_; ++i) residuals[row + i] *= kRelativeWeight;
+      for (int i = 0; i < relative_rows_; ++i) residuals[row + i] *= relative_weight_;
       if (Jr)
-        for (int i = 0; i < relative_rows_ * n_; ++i) Jr[i] *= kRelativeWeight;
+        for (int i = 0; i < relative_rows_ * n_; ++i) Jr[i] *= relative_weight_;
       row += relative_rows_;
     }
     if (posture_rows_ > 0) {
-      eval_.posture_residuals(x, residuals + row, J ? J + row * n_ : nullptr);
+      double* Jp = J ? J + row * n_ : nullptr;
+      eval_.posture_residuals(x, residuals + row, Jp);
+      if (posture_scale_ != 1.0) {
+        for (int i = 0; i < posture_rows_; ++i) residuals[row + i] *= posture_scale_;
+        if (Jp)
+          for (int i = 0; i < posture_rows_ * n_; ++i) Jp[i] *= posture_scale_;
+      }
       row += posture_rows_;
     }
     if (clearance_rows_ > 0) {
@@ -134,66 +167,70 @@ class IkCostFunction final : public ceres::CostFunction {
     return true;
   }
 
+  void set_relative_weight(double weight) { relative_weight_ = weight; }
+  void set_posture_scale(double scale) { posture_scale_ = scale; }
+
  private:
   IkEvaluator& eval_;
+  double relative_weight_ = kSearchRelativeWeight;
+  double posture_scale_ = 1.0;
   int n_ = 0, target_rows_ = 0, relative_rows_ = 0, posture_rows_ = 0, clearance_rows_ = 0;
   mutable std::vector<double> distances_;  // sized once; Evaluate does not allocate
 };
 
-// Per-iteration checks of one Solve. The parameter block holds the current iterate because
-// Solver::Options::update_state_every_iteration is set.
+// Per-iteration checks of one Solve. The parameter block holds the current iterate during the
+// callbacks because Solver::Options::update_state_every_iteration is set.
 class AttemptCallback final : public ceres::IterationCallback {
  public:
   enum class Mode {
     Search,  // stop at the first converged iterate; abandon stagnating attempts
-    Polish,  // keep iterating, remember the lowest-cost converged iterate
+    Pull,    // posture pull: iterate until progress ends, whatever the tolerances
+    Refine,  // best-effort refinement: stop at a converged iterate or when progress ends
   };
 
-  AttemptCallback(IkEvaluator& evaluator, const double* x, Eigen::VectorXd& polished)
-      : eval_(evaluator), x_(x), polished_(polished) {}
+  AttemptCallback(IkEvaluator& evaluator, const double* x)
+      : latest(evaluator.num_variables()), eval_(evaluator), x_(x) {}
 
   void reset(Mode mode, Clock::time_point deadline) {
     mode_ = mode;
     deadline_ = deadline;
-    converged = timed_out = stagnated = false;
+    called = converged = timed_out = stagnated = false;
     iterations = 0;
-    cost = polished_cost = std::numeric_limits<double>::infinity();
+    cost = std::numeric_limits<double>::infinity();
     reference_cost_ = cost;
     reference_iteration_ = 0;
     low_rho_ = 0;
   }
 
   ceres::CallbackReturnType operator()(const ceres::IterationSummary& s) override {
+    called = true;
     iterations = s.iteration;
-    cost = s.cost;
     const Eigen::Map<const Eigen::VectorXd> x(x_, eval_.num_variables());
-    const bool ok = eval_.errors(x).converged(eval_.problem());
-    if (ok && mode_ == Mode::Search) {
+    if (s.step_is_successful || s.iteration == 0) {
+      latest = x;  // no allocation: same size
+      cost = s.cost;
+    }
+    if (mode_ != Mode::Pull && eval_.errors(latest).converged(eval_.problem())) {
       converged = true;
       return ceres::SOLVER_TERMINATE_SUCCESSFULLY;
-    }
-    if (ok && s.cost < polished_cost) {
-      polished_cost = s.cost;
-      polished_ = x;
     }
     if (Clock::now() >= deadline_) {
       timed_out = true;
       return ceres::SOLVER_ABORT;
     }
-    if (mode_ == Mode::Polish) {
-      // Stop once a successful step no longer lowers the cost noticeably.
-      if (s.iteration > 0 && s.step_is_successful && s.cost_change <= 1e-9 * s.cost)
-        return ceres::SOLVER_TERMINATE_SUCCESSFULLY;
-      if (s.iteration > 0 && !s.step_is_successful && ++low_rho_ >= 5)
-        return ceres::SOLVER_TERMINATE_SUCCESSFULLY;
+    if (s.iteration == 0) return ceres::SOLVER_CONTINUE;
+    if (mode_ != Mode::Search) {
+      // Stop once a successful step no longer lowers the cost noticeably, or after a few
+      // rejected steps in a row.
+      if (s.step_is_successful && s.cost_change <= 1e-10 * s.cost) return ceres::SOLVER_TERMINATE_SUCCESSFULLY;
+      low_rho_ = s.step_is_successful ? 0 : low_rho_ + 1;
+      if (low_rho_ >= 5) return ceres::SOLVER_TERMINATE_SUCCESSFULLY;
       return ceres::SOLVER_CONTINUE;
     }
-    if (s.iteration > 0) {
-      low_rho_ = s.relative_decrease < kLowRho ? low_rho_ + 1 : 0;
-      if (low_rho_ >= kLowRhoCount) {
-        stagnated = true;
-        return ceres::SOLVER_ABORT;
-      }
+    low_rho_ = s.relative_decrease < kLowRho ? low_rho_ + 1 : 0;
+    if (low_rho_ >= kLowRhoCount) {
+      stagnated = true;
+      return ceres::SOLVER_ABORT;
     }
     if (s.cost < 0.5 * reference_cost_) {
       reference_cost_ = s.cost;
@@ -205,15 +242,14 @@ class AttemptCallback final : public ceres::IterationCallback {
     return ceres::SOLVER_CONTINUE;
   }
 
-  bool converged = false, timed_out = false, stagnated = false;
+  bool called = false, converged = false, timed_out = false, stagnated = false;
   int iterations = 0;
-  double cost = std::numeric_limits<double>::infinity();
-  double polished_cost = std::numeric_limits<double>::infinity();
+  double cost = std::numeric_limits<double>::infinity();  // at latest
+  Eigen::VectorXd latest;                                  // the current iterate
 
  private:
   IkEvaluator& eval_;
   const double* x_;
-  Eigen::VectorXd& polished_;
   Mode mode_ = Mode::Search;
   Clock::time_point deadline_;
   double reference_cost_ = 0.0;
@@ -242,12 +278,11 @@ class CeresIk final : public IkSolver {
       : problem_(problem),
         evaluator_(problem_),  // validates; refers to our own copy, which never moves
         cost_(evaluator_),
-        ceres_problem_(problem_options()),
         x_(Eigen::VectorXd::Zero(problem_.num_variables())),
-        polished_(x_),
-        callback_(evaluator_, x_.data(), polished_) {
+        ceres_problem_(problem_options()),
+        callback_(evaluator_, x_.data()) {
     const int n = problem_.num_variables();
-    start_ = best_x_ = solution_ = x_;
+    start_ = best_x_ = solution_ = solution_candidate_ = x_;
     ceres_problem_.AddResidualBlock(&cost_, nullptr, x_.data());
     std::vector<int> fixed;
     for (int i = 0; i < n; ++i) {
@@ -264,12 +299,20 @@ class CeresIk final : public IkSolver {
     else if (!fixed.empty())
       ceres_problem_.SetManifold(x_.data(), new ceres::SubsetManifold(n, fixed));
 
+    if (problem_.posture && problem_.posture->weight > 0) {
+      const double cap = kPostureWeightCap *
+                         std::sqrt(std::min(problem_.position_tolerance, problem_.orientation_tolerance));
+      search_posture_scale_ = std::min(1.0, cap / problem_.posture->weight);
+      pull_posture_scale_ = kPullPostureWeight / problem_.posture->weight;
+      cost_.set_posture_scale(search_posture_scale_);
+      polish_ = true;
+    }
+
     options_.minimizer_type = ceres::TRUST_REGION;
     options_.trust_region_strategy_type = ceres::LEVENBERG_MARQUARDT;
     options_.linear_solver_type = ceres::DENSE_NORMAL_CHOLESKY;
     options_.dense_linear_algebra_library_type = ceres::EIGEN;
     options_.jacobi_scaling = false;
-    options_.initial_trust_region_radius = kInitialTrustRegion;
     options_.max_num_line_search_step_size_iterations = 0;
     options_.function_tolerance = 1e-16;
     options_.gradient_tolerance = 1e-16;
@@ -289,8 +332,7 @@ class CeresIk final : public IkSolver {
                   : std::isfinite(hi)                    ? hi
                                                          : 0.0;
     }
-    run(AttemptCallback::Mode::Search, Clock::now() + std::chrono::milliseconds(50), 1,
-        kInitialTrustRegion);
+    run(AttemptCallback::Mode::Search, Clock::now() + std::chrono::milliseconds(50), 1);
   }
 
   const char* name() const override { return "ceres"; }
@@ -332,16 +374,16 @@ class CeresIk final : public IkSolver {
     return o;
   }
 
-  // One ceres::Solve from start_ with the time left until deadline.
-  void run(AttemptCallback::Mode mode, Clock::time_point deadline, int max_iterations,
-           double trust_region) {
+  // One ceres::Solve from start_ with the time left until deadline; x_ is its last iterate.
+  void run(AttemptCallback::Mode mode, Clock::time_point deadline, int max_iterations) {
     x_ = start_;
     const double remaining = std::chrono::duration<double>(deadline - Clock::now()).count();
     options_.max_num_iterations = max_iterations;
     options_.max_solver_time_in_seconds = std::max(remaining, 1e-9);
-    options_.initial_trust_region_radius = trust_region;
+    options_.initial_trust_region_radius = kInitialTrustRegion;
     callback_.reset(mode, deadline);
     ceres::Solve(options_, &ceres_problem_, &summary_);
+    if (callback_.called) x_ = callback_.latest;  // Ceres restores the start after an abort
   }
 
   void random_start(const Eigen::VectorXd& seed) {
@@ -353,17 +395,20 @@ class CeresIk final : public IkSolver {
     }
   }
 
+  bool converged_at_x() { return callback_.converged || evaluator_.errors(x_).converged(problem_); }
+
   IkProblem problem_;  // first member: evaluator_ and cost_ refer to it
   IkEvaluator evaluator_;
   IkCostFunction cost_;
-  ceres::Problem ceres_problem_;  // refers to cost_ and x_, owns neither
   Eigen::VectorXd x_;             // the parameter block (never resized)
-  Eigen::VectorXd polished_;      // best converged iterate of a polish run
+  ceres::Problem ceres_problem_;  // refers to cost_ and x_ (owns neither), outlived by both
   AttemptCallback callback_;
   ceres::Solver::Options options_;
   ceres::Solver::Summary summary_;
-  Eigen::VectorXd start_, best_x_, solution_;
+  Eigen::VectorXd start_, best_x_, solution_, solution_candidate_;
   std::mt19937_64 rng_;
+  bool polish_ = false;
+  double search_posture_scale_ = 1.0, pull_posture_scale_ = 1.0;
 };
 
 IkResult CeresIk::solve(const Eigen::VectorXd& seed_in, const IkOptions& options) {
@@ -393,22 +438,25 @@ IkResult CeresIk::solve(const Eigen::VectorXd& seed_in, const IkOptions& options
   if (!std::isfinite(options.timeout_s) && options.max_attempts == 0)
     return invalid("an infinite timeout_s needs a positive max_attempts");
 
-  const Clock::time_point deadline =
-      options.timeout_s < 1e6
-          ? t0 + std::chrono::duration_cast<Clock::duration>(std::chrono::duration<double>(options.timeout_s))
-          : Clock::time_point::max();
+  const auto after = [&](double seconds) {
+    return seconds < 1e6 ? t0 + std::chrono::duration_cast<Clock::duration>(std::chrono::duration<double>(seconds))
+                         : Clock::time_point::max();
+  };
+  const bool refine = problem_.relative.has_value() && options.max_iterations > 0;
+  const Clock::time_point deadline = after(options.timeout_s);
+  const Clock::time_point search_deadline =
+      refine ? after((1.0 - kRefinementShare) * options.timeout_s) : deadline;
   rng_.seed(options.rng_seed);
 
   Eigen::VectorXd seed = seed_in;
   for (int i = 0; i < n; ++i) seed[i] = std::clamp(seed[i], problem_.lower[i], problem_.upper[i]);
-  const bool polish = problem_.posture.has_value() && options.max_iterations > 0;
 
   double best_cost = std::numeric_limits<double>::infinity();
   double best_distance = std::numeric_limits<double>::infinity();
   int attempts = 0;
   bool out_of_time = false;
   while (options.max_attempts == 0 || attempts < options.max_attempts) {
-    if (attempts > 0 && Clock::now() >= deadline) {
+    if (attempts > 0 && Clock::now() >= search_deadline) {
       out_of_time = true;
       break;
     }
@@ -416,22 +464,30 @@ IkResult CeresIk::solve(const Eigen::VectorXd& seed_in, const IkOptions& options
       start_ = seed;
     else
       random_start(seed);
-    run(AttemptCallback::Mode::Search, deadline, options.max_iterations, kInitialTrustRegion);
+    run(AttemptCallback::Mode::Search, search_deadline, options.max_iterations);
     ++attempts;
     result.iterations += callback_.iterations;
     bool timed_out = callback_.timed_out;
-    // Ceres may stop without calling back (no free variable, failed evaluation): judge the
-    // final point ourselves.
-    bool converged = callback_.converged || evaluator_.errors(x_).converged(problem_);
-    if (converged && polish && !timed_out) {
-      // Lower the posture cost while every tolerance holds. x_ is a solution already, so
-      // polish from there and keep it if polishing finds nothing better.
+    // Ceres may also stop without calling back (no free variable, failed evaluation).
+    const bool converged = converged_at_x();
+    if (converged && polish_ && options.max_iterations > 0 && !timed_out) {
+      // Posture polish: pull toward the preferred configuration, then re-project onto the
+      // tolerances; keep the result only if it is a better solution.
+      solution_candidate_ = x_;
       start_ = x_;
-      polished_ = x_;
-      run(AttemptCallback::Mode::Polish, deadline, options.max_iterations, kPolishTrustRegion);
+      cost_.set_posture_scale(pull_posture_scale_);
+      run(AttemptCallback::Mode::Pull, search_deadline, options.max_iterations);
+      cost_.set_posture_scale(search_posture_scale_);
       result.iterations += callback_.iterations;
+      if (!callback_.timed_out) {
+        start_ = x_;
+        run(AttemptCallback::Mode::Search, search_deadline, options.max_iterations);
+        result.iterations += callback_.iterations;
+      }
       timed_out = callback_.timed_out;
-      x_ = polished_;
+      const Eigen::VectorXd& preferred = problem_.posture->preferred;
+      if (!(converged_at_x() && (x_ - preferred).squaredNorm() < (solution_candidate_ - preferred).squaredNorm()))
+        x_ = solution_candidate_;
     }
     if (converged) {
       ++result.solutions_found;
@@ -452,6 +508,23 @@ IkResult CeresIk::solve(const Eigen::VectorXd& seed_in, const IkOptions& options
     if (timed_out) {
       out_of_time = true;
       break;
+    }
+  }
+  if (result.solutions_found == 0 && refine && Clock::now() < deadline) {
+    // Best-effort refinement: from the lowest-cost attempt, minimise again with the
+    // relative-pose residual weighted kRelativeWeight, so that an infeasible task keeps the
+    // relative pose (a held object stays held) and gives up the targets instead. It may
+    // still reach every tolerance.
+    start_ = best_x_;
+    cost_.set_relative_weight(kRelativeWeight);
+    run(AttemptCallback::Mode::Refine, deadline, options.max_iterations);
+    cost_.set_relative_weight(kSearchRelativeWeight);
+    result.iterations += callback_.iterations;
+    if (converged_at_x()) {
+      result.solutions_found = 1;
+      solution_ = x_;
+    } else {
+      best_x_ = x_;  // LM never increases the cost it minimises
     }
   }
   result.restarts = attempts - 1;

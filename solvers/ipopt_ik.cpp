@@ -20,51 +20,85 @@
 // tolerance with a 30 % margin). It is also used automatically when the equalities alone
 // would outnumber the free variables (a 5-DOF arm with a pose target), which Ipopt rejects.
 //
-// Redundant rows: with a relative-pose constraint between chains a and b and a pose target on
-// one of them, the targets on the other chain follow from the two (consistent targets, as
-// IkProblem::held_object builds them) or cannot be met at all (inconsistent ones). Their rows
-// would make the equality Jacobian rank-deficient (and 18 equalities on medarm's 15 variables
-// are more than Ipopt accepts), so they are left out of the NLP; IkEvaluator::errors still
-// checks every target of the problem, so an inconsistent request ends NotConverged.
+// Redundant rows: a relative-pose constraint between chains a and b together with a pose
+// target on each of them (IkProblem::held_object) is 18 equalities of which 6 are implied;
+// the rank-deficient Jacobian (and, on medarm, 18 equalities on 15 variables, which Ipopt
+// rejects) must not reach Ipopt. In equality mode the two targets are kept and the
+// relative-pose rows left out: for consistent targets this is the same feasible set, and the
+// decoupled arms converge better (single-attempt success on held-object tasks from the
+// midpoint seed 30 % instead of 15 %; 65 % vs 42 % of tasks solved in 20 ms). The relative
+// error is bounded by the two target errors (position |dp_a| + |dp_b| + |p_ab| |dphi_a|,
+// orientation |dphi_a| + |dphi_b|), and the early-stop level is tightened so that it stays
+// within the tolerances; errors() checks it anyway. In tolerance-band mode (bands do not
+// bound the relative error tightly enough), or with a pose target on one chain only, the
+// relative-pose rows are kept as equalities and the targets on the other chain are left out.
+// IkEvaluator::errors still checks every target and the relative pose, so targets that
+// contradict the relative pose end NotConverged, with a message saying so.
 //
 // Derivatives: constraint Jacobians are IkEvaluator's analytic ones (dense). The Hessian of
 // the Lagrangian is Ipopt's limited-memory BFGS approximation by default; with
 // IpoptIkSettings::exact_hessian it is exact: second derivatives of the chain kinematics
-// (d(a_j x v_k)/dq etc., see chain_second_derivatives below) and of the SO(3) log map (the
-// derivative of the inverse left Jacobian). IkClearance supplies no second derivatives, so
-// exact_hessian with clearance constraints is rejected rather than approximated.
+// (d v_j / d q_i = a_min x v_max for the geometric Jacobian columns, see dv/dw), of the
+// relative-pose residual and of the SO(3) log map (the directional derivative of the inverse
+// left Jacobian, left_jacobian_inverse_derivative). It matches finite differences of the
+// Lagrangian gradient to 1e-6 (tests/solvers/test_ipopt_ik.cpp). IkClearance supplies no
+// second derivatives, so exact_hessian with clearance constraints is rejected rather than
+// approximated. No manipulability term: its gradient needs the Jacobian's derivative in the
+// objective and, with exact_hessian, third derivatives; it is left out.
 //
 // Search: one IpoptApplication per solver (options set and Initialize()d once); one TNLP per
 // solver, re-optimised with ReOptimizeTNLP (same structure) so Ipopt's algorithm objects are
-// not rebuilt for every attempt. Attempt 1 starts at the clamped seed, later attempts at
-// uniform random configurations within the limits (continuous joints: seed +- pi) drawn from
-// std::mt19937_64(options.rng_seed). An attempt ends when Ipopt converges or gives up, at
-// options.max_iterations iterations (Ipopt's max_iter; IK attempts rarely need more than 30,
-// and a restart is cheaper than a long crawl), when the wall-clock deadline passes (checked
-// in intermediate_callback every iteration, backed by max_cpu_time), or - in Speed search
-// without a posture, where the objective only regularises - at the first iterate whose
-// constraint violation is far inside the tolerances. Every attempt is judged by
-// IkEvaluator::errors(x).converged(problem), never by Ipopt's return status. Speed returns the
-// first solution; Distance restarts until the budget ends and returns the solution closest to
-// the seed (Euclidean in joint space). Without a solution the result is NotConverged with the
-// attempt of lowest max error (errors divided by their tolerances).
+// not rebuilt for every attempt (~0.1 ms saved per attempt); the constructor runs one warm-up
+// iteration so the first solve does not pay the one-time setup (~3 ms). Attempt 1 starts at the
+// clamped seed, later attempts at uniform random configurations within the limits (continuous
+// joints: seed +- pi) drawn from std::mt19937_64(options.rng_seed). intermediate_callback ends an
+// attempt
+//   - when the wall-clock deadline has passed (checked every iteration; max_cpu_time is not
+//     used: with ReOptimizeTNLP Ipopt 3.11 counts it from the first solve),
+//   - when Ipopt enters its restoration phase (it then mostly converges to a local minimiser
+//     of the infeasibility after 20-40 iterations; a restart is cheaper), except for
+//     over-determined problems, which need it,
+//   - when the constraint violation has not halved for kStagnationWindow iterations,
+//   - in Speed search without a posture, where the objective only regularises, at the first
+//     iterate whose constraint violation is below 0.2 * tol / sqrt(3) per row;
+// otherwise Ipopt runs to its own convergence test or to max_iter = options.max_iterations
+// (not scaled up: successful IK attempts take 10-25 Ipopt iterations, and past that a restart
+// pays better). Every attempt is judged by IkEvaluator::errors(x).converged(problem) on the
+// clamped final iterate, never by Ipopt's return status. Speed returns the first solution;
+// Distance restarts until the budget ends and returns the solution closest to the seed
+// (Euclidean in joint space). Without a solution the result is NotConverged with the attempt
+// of lowest max error (errors divided by their tolerances).
+//
+// Speed: these NLPs are tiny, so an iteration costs what Ipopt and MUMPS cost per call, not
+// the kinematics: with Debian's MUMPS 5.5 every factorisation or solve call costs ~40-60 us
+// whatever the size (DMUMPS_COMPUTE_MEMORY_SAVE runs on every call), and Ipopt 3.11 times
+// every internal task with getrusage() and has no option to turn that off (3.14 has
+// timing_statistics=no); we do not interpose on Ipopt's symbols to avoid it. The options below keep the number of
+// MUMPS calls per iteration near two; an iteration still costs ~0.25 ms (vs ~2 us for an
+// evaluation of residuals and Jacobians).
+//
+// Measured: see `trajcal ik-bench` figures in the README (TRAC-IK protocol, 5 ms budget);
+// Ipopt solves roughly a third to a half of the samples in 5 ms and >90 % given 50-100 ms. The Ceres
+// backend is the fast one; this one is for hard constraints (relative pose, clearances).
 //
 // Nothing is printed: the application has no console journal, print_level 0, sb yes, no
-// output file, and no options file is read.
+// output file, and no options file is read. A solver is not thread-safe: one per thread.
 #include "solvers/ipopt_ik.hpp"
 
 #include <coin/IpIpoptApplication.hpp>
 #include <coin/IpTNLP.hpp>
+#include <coin/IpUtils.hpp>
 
 #include <algorithm>
 #include <chrono>
 #include <cmath>
-#include <cstdlib>
 #include <exception>
 #include <limits>
 #include <random>
 #include <sstream>
 #include <string>
+#include <type_traits>
+#include <utility>
 #include <vector>
 
 #include "problems/error.hpp"
@@ -78,13 +112,15 @@ using Ipopt::Index;
 using Ipopt::Number;
 using RowMatrix = Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;
 
-constexpr double kInfinity = 1e20;          // beyond nlp_{lower,upper}_bound_inf
-constexpr double kBandFraction = 0.7;       // tolerance band: 0.7 * tol / sqrt(3) per component
-constexpr double kFeasibleFraction = 0.2;   // early stop: violation <= 0.2 * tol / sqrt(3)
+constexpr double kInfinity = 1e20;         // beyond nlp_{lower,upper}_bound_inf
+constexpr double kBandFraction = 0.7;      // tolerance band: 0.7 * tol / sqrt(3) per component
+constexpr double kFeasibleFraction = 0.2;  // early stop: violation <= 0.2 * tol / sqrt(3)
 constexpr double kPi = 3.14159265358979323846;
-constexpr int kStagnationWindow = 10;       // iterations without halving the violation
+constexpr int kStagnationWindow = 10;  // iterations without halving the violation
 
-inline Eigen::Vector3d cross(const Eigen::Vector3d& a, const Eigen::Vector3d& b) { return a.cross(b); }
+inline Eigen::Vector3d cross(const Eigen::Vector3d& a, const Eigen::Vector3d& b) {
+  return a.cross(b);
+}
 
 // Coefficient c(theta) of so3_left_jacobian_inverse (I - S/2 + c S^2, S = [phi]x) and
 // c'(theta) / theta, for the derivative of the inverse left Jacobian.
@@ -105,8 +141,9 @@ void left_jacobian_inverse_coefficients(double theta, double& c, double& dc_over
 }
 
 // lambda^T (D Jinv(phi)[v]) w, the directional derivative of the inverse left Jacobian along v.
-inline double left_jacobian_inverse_derivative(const Eigen::Vector3d& lambda, const Eigen::Vector3d& phi,
-                                               double c, double dc_over_theta, const Eigen::Vector3d& v,
+inline double left_jacobian_inverse_derivative(const Eigen::Vector3d& lambda,
+                                               const Eigen::Vector3d& phi, double c,
+                                               double dc_over_theta, const Eigen::Vector3d& v,
                                                const Eigen::Vector3d& w) {
   const Eigen::Vector3d pw = cross(phi, w);
   return -0.5 * lambda.dot(cross(v, w)) + dc_over_theta * phi.dot(v) * lambda.dot(cross(phi, pw)) +
@@ -117,8 +154,10 @@ std::string format_errors(const IkErrors& e) {
   std::ostringstream out;
   out << "position error " << e.position << " m, orientation error " << e.orientation << " rad";
   if (e.relative_position > 0 || e.relative_orientation > 0)
-    out << ", relative-pose error " << e.relative_position << " m / " << e.relative_orientation << " rad";
-  if (std::isfinite(e.min_clearance_margin)) out << ", clearance margin " << e.min_clearance_margin << " m";
+    out << ", relative-pose error " << e.relative_position << " m / " << e.relative_orientation
+        << " rad";
+  if (std::isfinite(e.min_clearance_margin))
+    out << ", clearance margin " << e.min_clearance_margin << " m";
   if (!e.within_limits) out << ", outside the joint limits";
   return out.str();
 }
@@ -169,48 +208,32 @@ class IkNlp final : public Ipopt::TNLP {
     n_ = problem_.num_variables();
     const int num_targets = static_cast<int>(problem_.targets.size());
 
-    // Which targets become constraints (see "Redundant rows" above).
-    std::vector<bool> keep(num_targets, true);
+    // Which rows become constraints (see "Redundant rows" above).
     if (problem_.relative) {
-      const int a = problem_.relative->chain_a, b = problem_.relative->chain_b;
-      const auto has_pose = [&](int chain) {
-        for (const IkTarget& t : problem_.targets)
-          if (t.chain == chain && t.kind == IkTargetKind::Pose) return true;
-        return false;
-      };
-      const int redundant = has_pose(a) ? b : (has_pose(b) ? a : -1);
+      chain_a_ = problem_.relative->chain_a;
+      chain_b_ = problem_.relative->chain_b;
       for (int i = 0; i < num_targets; ++i)
-        if (problem_.targets[i].chain == redundant) keep[i] = false;
-    }
-    int row = 0;
-    for (int i = 0; i < num_targets; ++i) {
-      const IkTarget& t = problem_.targets[i];
-      const int rows = t.kind == IkTargetKind::Pose ? 6 : 3;
-      if (keep[i]) {
-        kept_targets_.push_back(i);
-        for (int k = 0; k < rows; ++k) {
-          target_row_.push_back(row + k);
-          target_row_is_position_.push_back(k < 3);
+        if (problem_.targets[i].kind == IkTargetKind::Pose) {
+          if (problem_.targets[i].chain == chain_a_ && pose_on_a_ < 0) pose_on_a_ = i;
+          if (problem_.targets[i].chain == chain_b_ && pose_on_b_ < 0) pose_on_b_ = i;
         }
-      }
-      row += rows;
     }
-    dropped_targets_ = num_targets - static_cast<int>(kept_targets_.size());
-    target_rows_ = static_cast<int>(target_row_.size());
-    relative_rows_ = eval_.num_relative_residuals();
-    clearance_rows_ = eval_.num_clearance_constraints();
-    m_ = target_rows_ + relative_rows_ + clearance_rows_;
-
     int free_variables = 0;
     for (int i = 0; i < n_; ++i) free_variables += problem_.lower[i] < problem_.upper[i];
     band_ = settings_.pose_as_tolerance_band;
+    select_rows(/*implied_relative=*/!band_ && pose_on_a_ >= 0 && pose_on_b_ >= 0);
     if (!band_ && target_rows_ + relative_rows_ > free_variables) {
       band_ = true;
       band_forced_ = true;
+      select_rows(false);
     }
+    clearance_rows_ = eval_.num_clearance_constraints();
+    m_ = target_rows_ + relative_rows_ + clearance_rows_;
+
     if (settings_.exact_hessian && clearance_rows_ > 0)
-      throw Error("ipopt IK: exact_hessian needs second derivatives of the clearance constraints, "
-                  "which IkClearance does not provide; use the default L-BFGS Hessian");
+      throw Error(
+          "ipopt IK: exact_hessian needs second derivatives of the clearance constraints, "
+          "which IkClearance does not provide; use the default L-BFGS Hessian");
     if (!(settings_.clearance_margin >= 0) || !std::isfinite(settings_.clearance_margin))
       throw Error("ipopt IK: clearance_margin must be finite and >= 0");
 
@@ -218,11 +241,13 @@ class IkNlp final : public Ipopt::TNLP {
     g_lower_.resize(m_);
     g_upper_.resize(m_);
     for (int k = 0; k < target_rows_; ++k) {
-      const double b = band_ ? kBandFraction * (target_row_is_position_[k] ? pt : ot) / std::sqrt(3.0) : 0.0;
+      const double b =
+          band_ ? kBandFraction * (target_row_is_position_[k] ? pt : ot) / std::sqrt(3.0) : 0.0;
       g_lower_[k] = -b;
       g_upper_[k] = b;
     }
-    for (int k = 0; k < relative_rows_; ++k) g_lower_[target_rows_ + k] = g_upper_[target_rows_ + k] = 0.0;
+    for (int k = 0; k < relative_rows_; ++k)
+      g_lower_[target_rows_ + k] = g_upper_[target_rows_ + k] = 0.0;
     {
       int k = target_rows_ + relative_rows_;
       for (const auto& c : problem_.clearances)
@@ -231,9 +256,6 @@ class IkNlp final : public Ipopt::TNLP {
           g_upper_[k] = kInfinity;
         }
     }
-    feasible_threshold_ = kFeasibleFraction * std::min(pt, ot) / std::sqrt(3.0);
-    if (clearance_rows_ > 0 && settings_.clearance_margin > 0)
-      feasible_threshold_ = std::min(feasible_threshold_, 0.5 * settings_.clearance_margin);
 
     r_targets_.resize(eval_.num_target_residuals());
     J_targets_.resize(eval_.num_target_residuals() * n_);
@@ -260,25 +282,58 @@ class IkNlp final : public Ipopt::TNLP {
     }
   }
 
-  const IkProblem& problem() const { return problem_; }
   IkEvaluator& evaluator() { return eval_; }
-  bool band() const { return band_; }
-  bool band_forced() const { return band_forced_; }
-  int dropped_targets() const { return dropped_targets_; }
-  int num_constraints() const { return m_; }
+  // Largest disagreement, relative to the tolerances, between the targets on one chain of the
+  // relative-pose constraint and what a pose target on the other chain and the relative pose
+  // imply for them (0 when consistent or when nothing is implied).
+  double target_inconsistency() const {
+    double worst = 0.0;
+    const int anchor = pose_on_a_ >= 0 ? pose_on_a_ : pose_on_b_;
+    if (!problem_.relative || anchor < 0) return worst;
+    const Eigen::Isometry3d& a_T_b = problem_.relative->a_T_b;
+    const bool anchor_is_a = anchor == pose_on_a_;
+    const Eigen::Isometry3d& A = problem_.targets[anchor].pose;
+    const Eigen::Isometry3d implied = anchor_is_a ? A * a_T_b : A * a_T_b.inverse();
+    const int other = anchor_is_a ? chain_b_ : chain_a_;
+    for (const IkTarget& t : problem_.targets) {
+      if (t.chain != other) continue;
+      worst = std::max(worst, (t.pose.translation() - implied.translation()).norm() /
+                                  problem_.position_tolerance);
+      if (t.kind == IkTargetKind::Pose)
+        worst =
+            std::max(worst, rotation_log(t.pose.linear() * implied.linear().transpose()).norm() /
+                                problem_.orientation_tolerance);
+    }
+    return worst;
+  }
 
-  void set_target_pose(int index, const Eigen::Isometry3d& pose) { problem_.targets[index].pose = pose; }
+  void set_target_pose(int index, const Eigen::Isometry3d& pose) {
+    problem_.targets[index].pose = pose;
+  }
   void set_relative_pose(const Eigen::Isometry3d& a_T_b) { problem_.relative->a_T_b = a_T_b; }
 
-  void begin_attempt(const Eigen::VectorXd& start, const Eigen::VectorXd& ref, Clock::time_point deadline,
-                     bool stop_when_feasible) {
+  void begin_attempt(const Eigen::VectorXd& start, const Eigen::VectorXd& ref,
+                     Clock::time_point deadline, bool stop_when_feasible) {
     start_ = start;
     ref_ = ref;
     x_ = start;
+    // Early-stop level per row: errors this small on every row meet every tolerance. With the
+    // relative pose implied by two pose targets, its error is bounded by theirs: position
+    // |dp_a| + |dp_b| + |p_ab| |dphi_a|, orientation |dphi_a| + |dphi_b|.
+    const double pt = problem_.position_tolerance, ot = problem_.orientation_tolerance;
+    feasible_threshold_ = kFeasibleFraction * std::min(pt, ot) / std::sqrt(3.0);
+    if (implied_relative_) {
+      const double lever = problem_.relative->a_T_b.translation().norm();
+      feasible_threshold_ = std::min(feasible_threshold_,
+                                     0.5 * std::min(pt / (2.0 + lever), 0.5 * ot) / std::sqrt(3.0));
+    }
+    if (clearance_rows_ > 0 && settings_.clearance_margin > 0)
+      feasible_threshold_ = std::min(feasible_threshold_, 0.5 * settings_.clearance_margin);
     deadline_ = deadline;
     stop_when_feasible_ = stop_when_feasible;
     iterations_ = 0;
-    timed_out_ = stopped_feasible_ = stagnated_ = finalized_ = false;
+    timed_out_ = false;
+    stop_reason_ = nullptr;
     reference_violation_ = std::numeric_limits<double>::infinity();
     reference_iteration_ = 0;
     callback_error_.clear();
@@ -286,7 +341,7 @@ class IkNlp final : public Ipopt::TNLP {
   const Eigen::VectorXd& x() const { return x_; }
   int iterations() const { return iterations_; }
   bool timed_out() const { return timed_out_; }
-  bool finalized() const { return finalized_; }
+  const char* stop_reason() const { return stop_reason_; }
   const std::string& callback_error() const { return callback_error_; }
 
   // ---- Ipopt::TNLP ----
@@ -300,7 +355,8 @@ class IkNlp final : public Ipopt::TNLP {
     return true;
   }
 
-  bool get_bounds_info(Index n, Number* x_l, Number* x_u, Index m, Number* g_l, Number* g_u) override {
+  bool get_bounds_info(Index n, Number* x_l, Number* x_u, Index m, Number* g_l,
+                       Number* g_u) override {
     for (int i = 0; i < n; ++i) {
       x_l[i] = std::isfinite(problem_.lower[i]) ? problem_.lower[i] : -kInfinity;
       x_u[i] = std::isfinite(problem_.upper[i]) ? problem_.upper[i] : kInfinity;
@@ -335,7 +391,8 @@ class IkNlp final : public Ipopt::TNLP {
       eval_.target_residuals(xv, r_targets_.data(), nullptr);
       for (int k = 0; k < target_rows_; ++k) g[k] = r_targets_[target_row_[k]];
       if (relative_rows_ > 0) eval_.relative_residuals(xv, g + target_rows_, nullptr);
-      if (clearance_rows_ > 0) eval_.clearance_values(xv, g + target_rows_ + relative_rows_, nullptr);
+      if (clearance_rows_ > 0)
+        eval_.clearance_values(xv, g + target_rows_ + relative_rows_, nullptr);
       for (int k = 0; k < m_; ++k)
         if (!std::isfinite(g[k])) return false;
       return true;
@@ -360,7 +417,8 @@ class IkNlp final : public Ipopt::TNLP {
       if (relative_rows_ > 0)
         eval_.relative_residuals(xv, r_relative_.data(), values + target_rows_ * n);
       if (clearance_rows_ > 0)
-        eval_.clearance_values(xv, d_clearance_.data(), values + (target_rows_ + relative_rows_) * n);
+        eval_.clearance_values(xv, d_clearance_.data(),
+                               values + (target_rows_ + relative_rows_) * n);
       for (int e = 0; e < m * n; ++e)
         if (!std::isfinite(values[e])) return false;
       return true;
@@ -386,34 +444,37 @@ class IkNlp final : public Ipopt::TNLP {
     });
   }
 
-  void finalize_solution(Ipopt::SolverReturn, Index n, const Number* x, const Number*, const Number*, Index,
-                         const Number*, const Number*, Number, const Ipopt::IpoptData*,
-                         Ipopt::IpoptCalculatedQuantities*) override {
+  void finalize_solution(Ipopt::SolverReturn, Index n, const Number* x, const Number*,
+                         const Number*, Index, const Number*, const Number*, Number,
+                         const Ipopt::IpoptData*, Ipopt::IpoptCalculatedQuantities*) override {
     x_ = Eigen::Map<const Eigen::VectorXd>(x, n);
-    finalized_ = true;
   }
 
-  bool intermediate_callback(Ipopt::AlgorithmMode mode, Index iter, Number, Number inf_pr, Number, Number,
-                             Number, Number, Number, Number, Index, const Ipopt::IpoptData*,
+  bool intermediate_callback(Ipopt::AlgorithmMode mode, Index iter, Number, Number inf_pr, Number,
+                             Number, Number, Number, Number, Number, Index, const Ipopt::IpoptData*,
                              Ipopt::IpoptCalculatedQuantities*) override {
     iterations_ = iter;
     if (Clock::now() >= deadline_) {
       timed_out_ = true;
+      stop_reason_ = "time budget exhausted";
       return false;
     }
+    // Ipopt's restoration phase (entered when the filter line search stalls, mostly after huge
+    // Newton steps near a singular Jacobian) ends at a local minimiser of the infeasibility in
+    // about two thirds of the IK attempts we measured and costs 20-40 iterations: a random
+    // restart is the better use of the budget. Over-determined problems (band_forced_) are the
+    // exception: there the linearised constraints are inconsistent away from a solution and
+    // the restoration phase is how Ipopt gets close.
     if (mode != Ipopt::RegularMode) {
-      static const bool abort_resto = std::getenv("TRAJCAL_IPOPT_ABORT_RESTO") != nullptr;  // TEMPORARY
-      if (abort_resto) {
-        stagnated_ = true;
+      if (!band_forced_) {
+        stop_reason_ = "restoration phase needed, restarted instead";
         return false;
       }
-    }
-    if (inf_pr <= feasible_threshold_ && mode == Ipopt::RegularMode) {
-      if (stop_when_feasible_) {
-        stopped_feasible_ = true;
-        return false;
-      }
-      return true;
+      if (inf_pr <= feasible_threshold_) return true;  // Ipopt returns to the regular phase
+    } else if (inf_pr <= feasible_threshold_) {
+      if (!stop_when_feasible_) return true;
+      stop_reason_ = "feasible";
+      return false;
     }
     // Stagnation while infeasible: the constraint violation has not halved within
     // kStagnationWindow iterations (local minimum of the violation, crawl along a limit);
@@ -422,14 +483,15 @@ class IkNlp final : public Ipopt::TNLP {
       reference_violation_ = inf_pr;
       reference_iteration_ = iter;
     } else if (iter - reference_iteration_ >= kStagnationWindow) {
-      stagnated_ = true;
+      stop_reason_ = "constraint violation stagnated";
       return false;
     }
     return true;
   }
 
   // Full (symmetric) Hessian of obj_factor * f + lambda^T g at x into hessian_.
-  void lagrangian_hessian(const Eigen::Ref<const Eigen::VectorXd>& x, double obj_factor, const double* lambda) {
+  void lagrangian_hessian(const Eigen::Ref<const Eigen::VectorXd>& x, double obj_factor,
+                          const double* lambda) {
     hessian_.setZero();
     hessian_.diagonal().setConstant(obj_factor);
     for (size_t c = 0; c < problem_.chains.size(); ++c) {
@@ -437,7 +499,8 @@ class IkNlp final : public Ipopt::TNLP {
       for (int i = 0; i < ic.chain.dof(); ++i) chain_q_[c][i] = x[ic.variable[i]];
       tips_[c] = ic.chain.jacobian(chain_data_[c], chain_q_[c], chain_jac_[c]);
       var_jac_[c].setZero();
-      for (int i = 0; i < ic.chain.dof(); ++i) var_jac_[c].col(ic.variable[i]) = chain_jac_[c].col(i);
+      for (int i = 0; i < ic.chain.dof(); ++i)
+        var_jac_[c].col(ic.variable[i]) = chain_jac_[c].col(i);
     }
     int row = 0;
     for (int ti : kept_targets_) {
@@ -470,8 +533,10 @@ class IkNlp final : public Ipopt::TNLP {
       const Eigen::Vector3d d = tips_[b].translation() - tips_[a].translation();
       const Eigen::Vector3d lp(lambda[row], lambda[row + 1], lambda[row + 2]);
       const Eigen::Vector3d lo(lambda[row + 3], lambda[row + 4], lambda[row + 5]);
-      const Eigen::Vector3d mu = RaT.transpose() * lp;  // R_a lambda_p: position multipliers in the base
-      const Eigen::Vector3d phi = rotation_log(RaT * tips_[b].linear() * rel.a_T_b.linear().transpose());
+      const Eigen::Vector3d mu =
+          RaT.transpose() * lp;  // R_a lambda_p: position multipliers in the base
+      const Eigen::Vector3d phi =
+          rotation_log(RaT * tips_[b].linear() * rel.a_T_b.linear().transpose());
       const Eigen::Matrix3d Jinv = so3_left_jacobian_inverse(phi);
       double cc, dc;
       left_jacobian_inverse_coefficients(phi.norm(), cc, dc);
@@ -484,7 +549,8 @@ class IkNlp final : public Ipopt::TNLP {
           const Eigen::Vector3d waj = w(a, j);
           // position: d/dx_i of R_a^T u_j, u_j = v_bj - v_aj + d x w_aj
           const Eigen::Vector3d u_j = v(b, j) - v(a, j) + cross(d, waj);
-          const Eigen::Vector3d du_j = dv(b, i, j) - dv(a, i, j) + cross(dd_i, waj) + cross(d, dw(a, i, j));
+          const Eigen::Vector3d du_j =
+              dv(b, i, j) - dv(a, i, j) + cross(dd_i, waj) + cross(d, dw(a, i, j));
           double h = mu.dot(du_j - cross(wai, u_j));
           // orientation: d/dx_i of Jinv(phi) z_j, z_j = R_a^T (w_bj - w_aj)
           const Eigen::Vector3d dwj = w(b, j) - waj;
@@ -495,10 +561,39 @@ class IkNlp final : public Ipopt::TNLP {
         }
       }
     }
-    hessian_.triangularView<Eigen::StrictlyUpper>() = hessian_.transpose().triangularView<Eigen::StrictlyUpper>();
+    hessian_.triangularView<Eigen::StrictlyUpper>() =
+        hessian_.transpose().triangularView<Eigen::StrictlyUpper>();
   }
 
  private:
+  // Target and relative rows. implied_relative: keep every target and leave the relative-pose
+  // rows out (needs pose targets on both chains); else, with a relative pose and a pose target
+  // on one of its chains, leave out the targets on the other chain.
+  void select_rows(bool implied_relative) {
+    implied_relative_ = implied_relative;
+    kept_targets_.clear();
+    target_row_.clear();
+    target_row_is_position_.clear();
+    int implied_chain = -1;
+    if (problem_.relative && !implied_relative)
+      implied_chain = pose_on_a_ >= 0 ? chain_b_ : (pose_on_b_ >= 0 ? chain_a_ : -1);
+    int row = 0;
+    for (int i = 0; i < static_cast<int>(problem_.targets.size()); ++i) {
+      const IkTarget& t = problem_.targets[i];
+      const int rows = t.kind == IkTargetKind::Pose ? 6 : 3;
+      if (t.chain != implied_chain) {
+        kept_targets_.push_back(i);
+        for (int k = 0; k < rows; ++k) {
+          target_row_.push_back(row + k);
+          target_row_is_position_.push_back(k < 3);
+        }
+      }
+      row += rows;
+    }
+    target_rows_ = static_cast<int>(target_row_.size());
+    relative_rows_ = implied_relative ? 0 : eval_.num_relative_residuals();
+  }
+
   static IkProblem unit_weights(IkProblem p) {
     for (IkTarget& t : p.targets) t.position_weight = t.orientation_weight = 1.0;
     return p;
@@ -536,7 +631,10 @@ class IkNlp final : public Ipopt::TNLP {
   IkProblem problem_;  // unit weights; declared before eval_, which points at it
   IpoptIkSettings settings_;
   IkEvaluator eval_;
-  int n_ = 0, m_ = 0, target_rows_ = 0, relative_rows_ = 0, clearance_rows_ = 0, dropped_targets_ = 0;
+  int n_ = 0, m_ = 0, target_rows_ = 0, relative_rows_ = 0, clearance_rows_ = 0;
+  int chain_a_ = -1, chain_b_ = -1;      // of the relative-pose constraint
+  int pose_on_a_ = -1, pose_on_b_ = -1;  // first pose target on each of them
+  bool implied_relative_ = false;        // relative-pose rows left out (implied by the targets)
   bool band_ = false, band_forced_ = false;
   std::vector<int> kept_targets_;
   std::vector<int> target_row_;  // constraint row k -> row of IkEvaluator::target_residuals
@@ -547,8 +645,8 @@ class IkNlp final : public Ipopt::TNLP {
   Eigen::VectorXd r_targets_, J_targets_, r_relative_, d_clearance_;
   Eigen::VectorXd x_, start_, ref_;
   Clock::time_point deadline_;
-  bool stop_when_feasible_ = false, timed_out_ = false, stopped_feasible_ = false, stagnated_ = false,
-       finalized_ = false;
+  bool stop_when_feasible_ = false, timed_out_ = false;
+  const char* stop_reason_ = nullptr;  // why intermediate_callback stopped the attempt
   int iterations_ = 0, reference_iteration_ = 0;
   double reference_violation_ = 0.0;
   std::string callback_error_;
@@ -602,34 +700,14 @@ class IpoptIk final : public IkSolver {
     set_option("constr_mult_init_max", 0.0);
     set_option("min_refinement_steps", 0);
     set_option("mumps_mem_percent", 10);
+    set_option("max_soc", 0);  // second-order corrections: extra solves, no gain measured here
     set_option("honor_original_bounds", "yes");
     set_option("max_iter", 100);
     set_option("max_cpu_time", 1e6);
-    if (const char* env = std::getenv("TRAJCAL_IPOPT_TUNE")) {  // TEMPORARY tuning hook
-      std::string all(env);
-      size_t pos = 0;
-      while (pos < all.size()) {
-        size_t end = all.find(';', pos);
-        if (end == std::string::npos) end = all.size();
-        const std::string kv = all.substr(pos, end - pos);
-        pos = end + 1;
-        const size_t eq = kv.find('=');
-        if (eq == std::string::npos) continue;
-        const std::string k = kv.substr(0, eq), v = kv.substr(eq + 1);
-        char* e = nullptr;
-        const double d = std::strtod(v.c_str(), &e);
-        if (e && *e == 0) {
-          if (v.find('.') == std::string::npos && v.find('e') == std::string::npos) {
-            if (!app_->Options()->SetIntegerValue(k, static_cast<int>(d))) app_->Options()->SetNumericValue(k, d);
-          } else
-            app_->Options()->SetNumericValue(k, d);
-        } else
-          app_->Options()->SetStringValue(k, v);
-      }
-    }
     const Ipopt::ApplicationReturnStatus init = app_->Initialize(std::string());  // no options file
     if (init != Ipopt::Solve_Succeeded)
       throw Error(std::string("ipopt IK: Ipopt initialisation failed: ") + describe(init));
+    warm_up();
   }
 
   const char* name() const override { return "ipopt"; }
@@ -637,8 +715,9 @@ class IpoptIk final : public IkSolver {
 
   void set_target(int index, const Eigen::Isometry3d& pose) override {
     if (index < 0 || index >= static_cast<int>(problem_.targets.size()))
-      throw Error("ipopt IK: target index " + std::to_string(index) + " out of range (the problem has " +
-                  std::to_string(problem_.targets.size()) + " targets)");
+      throw Error("ipopt IK: target index " + std::to_string(index) +
+                  " out of range (the problem has " + std::to_string(problem_.targets.size()) +
+                  " targets)");
     const Eigen::Isometry3d old = problem_.targets[index].pose;
     problem_.targets[index].pose = pose;
     try {
@@ -678,6 +757,21 @@ class IpoptIk final : public IkSolver {
     if (!ok) throw Error("ipopt IK: Ipopt rejected option '" + name + "'");
   }
 
+  // The first OptimizeTNLP builds Ipopt's algorithm objects and the MUMPS instance and touches
+  // much of both libraries for the first time: several ms, which would otherwise come out of
+  // the first solve's budget. One iteration from the limit midpoint does all of it here.
+  void warm_up() {
+    const int n = problem_.num_variables();
+    Eigen::VectorXd start(n);
+    for (int i = 0; i < n; ++i) {
+      const double lo = problem_.lower[i], hi = problem_.upper[i];
+      start[i] = std::isfinite(lo) && std::isfinite(hi) ? 0.5 * (lo + hi) : std::clamp(0.0, lo, hi);
+    }
+    app_->Options()->SetIntegerValue("max_iter", 1);
+    attempt(start, start, Clock::now() + std::chrono::milliseconds(100), false);
+    app_->Options()->SetIntegerValue("max_iter", max_iter_set_);
+  }
+
   // One Ipopt run from start; returns Ipopt's status.
   Ipopt::ApplicationReturnStatus attempt(const Eigen::VectorXd& start, const Eigen::VectorXd& ref,
                                          Clock::time_point deadline, bool stop_when_feasible) {
@@ -714,7 +808,9 @@ class IpoptIk final : public IkSolver {
 IkResult IpoptIk::solve(const Eigen::VectorXd& seed_in, const IkOptions& options) {
   const Clock::time_point t0 = Clock::now();
   IkResult result;
-  const auto elapsed_us = [&] { return std::chrono::duration<double, std::micro>(Clock::now() - t0).count(); };
+  const auto elapsed_us = [&] {
+    return std::chrono::duration<double, std::micro>(Clock::now() - t0).count();
+  };
   const int n = problem_.num_variables();
   const auto invalid = [&](const std::string& message) {
     result.status = IkStatus::InvalidInput;
@@ -723,21 +819,23 @@ IkResult IpoptIk::solve(const Eigen::VectorXd& seed_in, const IkOptions& options
     return result;
   };
   if (seed_in.size() != n)
-    return invalid("seed has " + std::to_string(seed_in.size()) + " values, the problem has " + std::to_string(n) +
-                   " variables");
+    return invalid("seed has " + std::to_string(seed_in.size()) + " values, the problem has " +
+                   std::to_string(n) + " variables");
   for (int i = 0; i < n; ++i)
     if (!std::isfinite(seed_in[i]))
-      return invalid("seed value " + std::to_string(i + 1) + " ('" + problem_.variable_names[i] + "') is not finite");
+      return invalid("seed value " + std::to_string(i + 1) + " ('" + problem_.variable_names[i] +
+                     "') is not finite");
   if (!(options.timeout_s > 0))
     return invalid("timeout_s must be positive (got " + std::to_string(options.timeout_s) + ")");
   if (options.max_attempts < 0) return invalid("max_attempts must be >= 0 (0: unlimited)");
-  if (options.max_iterations < 1) return invalid("max_iterations must be >= 1");
+  if (options.max_iterations < 0) return invalid("max_iterations must be >= 0");
   if (!std::isfinite(options.timeout_s) && options.max_attempts == 0)
     return invalid("an infinite timeout needs a positive max_attempts");
 
   const Clock::time_point deadline =
       std::isfinite(options.timeout_s) && options.timeout_s < 1e6
-          ? t0 + std::chrono::duration_cast<Clock::duration>(std::chrono::duration<double>(options.timeout_s))
+          ? t0 + std::chrono::duration_cast<Clock::duration>(
+                     std::chrono::duration<double>(options.timeout_s))
           : Clock::time_point::max();
   rng_.seed(options.rng_seed);
   if (options.max_iterations != max_iter_set_) {
@@ -766,7 +864,8 @@ IkResult IpoptIk::solve(const Eigen::VectorXd& seed_in, const IkOptions& options
     if (attempts > 0) random_start(seed, start);
     const Ipopt::ApplicationReturnStatus status = attempt(start, ref, deadline, stop_when_feasible);
     ++attempts;
-    last_ipopt = describe(status);
+    last_ipopt = status == Ipopt::User_Requested_Stop && nlp_->stop_reason() ? nlp_->stop_reason()
+                                                                             : describe(status);
     if (!nlp_->callback_error().empty()) last_ipopt += " (" + nlp_->callback_error() + ")";
     result.iterations += nlp_->iterations();
     x = nlp_->x();
@@ -799,19 +898,20 @@ IkResult IpoptIk::solve(const Eigen::VectorXd& seed_in, const IkOptions& options
     result.q = solution;
     result.errors = eval.errors(result.q);
     result.message = "converged (" + std::to_string(result.solutions_found) + " solution" +
-                     (result.solutions_found == 1 ? "" : "s") + " in " + std::to_string(attempts) + " attempt" +
-                     plural + ")";
+                     (result.solutions_found == 1 ? "" : "s") + " in " + std::to_string(attempts) +
+                     " attempt" + plural + ")";
   } else {
     result.status = IkStatus::NotConverged;
     result.q = best_effort;
     result.errors = eval.errors(result.q);
-    result.message = "no solution within tolerance after " + std::to_string(attempts) + " attempt" + plural + " (" +
-                     (out_of_time ? "time budget exhausted" : "attempt limit reached") +
-                     "; last Ipopt status: " + last_ipopt + "); best effort: " + format_errors(result.errors);
-    if (nlp_->dropped_targets() > 0 && (result.errors.position > problem_.position_tolerance ||
-                                        result.errors.orientation > problem_.orientation_tolerance))
-      result.message += "; note: targets on the relative-pose partner chain are implied by the relative "
-                        "pose, check that they are consistent with it";
+    result.message =
+        "no solution within tolerance after " + std::to_string(attempts) + " attempt" + plural +
+        " (" + (out_of_time ? "time budget exhausted" : "attempt limit reached") +
+        "; last attempt: " + last_ipopt + "); best effort: " + format_errors(result.errors);
+    if (nlp_->target_inconsistency() > 1.0)
+      result.message +=
+          "; the targets contradict the relative-pose constraint (target of one chain * "
+          "relative pose != target of the other), so no configuration can meet them all";
   }
   result.time_us = elapsed_us();
   return result;
@@ -823,6 +923,51 @@ std::unique_ptr<IkSolver> make_ipopt_ik(const IkProblem& problem, const IpoptIkS
   return std::make_unique<IpoptIk>(problem, settings);
 }
 
-std::unique_ptr<IkSolver> make_ipopt_ik(const IkProblem& problem) { return make_ipopt_ik(problem, IpoptIkSettings{}); }
+std::unique_ptr<IkSolver> make_ipopt_ik(const IkProblem& problem) {
+  return make_ipopt_ik(problem, IpoptIkSettings{});
+}
+
+namespace detail {
+
+IpoptIkNlpValues evaluate_ipopt_ik_nlp(const IkProblem& problem, const IpoptIkSettings& settings,
+                                       const Eigen::VectorXd& x, const Eigen::VectorXd& x_ref,
+                                       double obj_factor, const Eigen::VectorXd& lambda) {
+  Ipopt::SmartPtr<IkNlp> nlp = new IkNlp(problem, settings);
+  Index n, m, nnz_jac, nnz_h;
+  Ipopt::TNLP::IndexStyleEnum style;
+  nlp->get_nlp_info(n, m, nnz_jac, nnz_h, style);
+  const Eigen::VectorXd multipliers = lambda.size() == 0 ? Eigen::VectorXd::Zero(m) : lambda;
+  if (x.size() != n || x_ref.size() != n || multipliers.size() != m)
+    throw Error("evaluate_ipopt_ik_nlp: x, x_ref or lambda has the wrong size (" +
+                std::to_string(n) + " variables, " + std::to_string(m) + " constraints)");
+  nlp->begin_attempt(x, x_ref, Clock::time_point::max(), false);
+  IpoptIkNlpValues v;
+  v.grad_f.resize(n);
+  v.g.resize(m);
+  v.g_lower.resize(m);
+  v.g_upper.resize(m);
+  Eigen::VectorXd x_l(n), x_u(n);
+  nlp->get_bounds_info(n, x_l.data(), x_u.data(), m, v.g_lower.data(), v.g_upper.data());
+  nlp->eval_f(n, x.data(), true, v.f);
+  nlp->eval_grad_f(n, x.data(), false, v.grad_f.data());
+  if (!nlp->eval_g(n, x.data(), false, m, v.g.data()))
+    throw Error("evaluate_ipopt_ik_nlp: eval_g failed");
+  RowMatrix J(m, n);
+  if (!nlp->eval_jac_g(n, x.data(), false, m, nnz_jac, nullptr, nullptr, J.data()))
+    throw Error("evaluate_ipopt_ik_nlp: eval_jac_g failed");
+  v.jacobian = J;
+  if (settings.exact_hessian) {
+    Eigen::VectorXd lower(nnz_h);
+    if (!nlp->eval_h(n, x.data(), false, obj_factor, m, multipliers.data(), true, nnz_h, nullptr,
+                     nullptr, lower.data()))
+      throw Error("evaluate_ipopt_ik_nlp: eval_h failed");
+    v.hessian.resize(n, n);
+    for (int i = 0, e = 0; i < n; ++i)
+      for (int j = 0; j <= i; ++j, ++e) v.hessian(i, j) = v.hessian(j, i) = lower[e];
+  }
+  return v;
+}
+
+}  // namespace detail
 
 }  // namespace trajcal

@@ -25,6 +25,24 @@ struct IpoptIkSettings {
   double clearance_margin = 1e-6;
 };
 
+// Throws trajcal::Error when the problem is invalid, when exact_hessian is combined with
+// clearance constraints (IkClearance has no second derivatives), or when Ipopt rejects its
+// options. A solver is not thread-safe; use one per thread.
 std::unique_ptr<IkSolver> make_ipopt_ik(const IkProblem& problem, const IpoptIkSettings& settings);
+
+namespace detail {
+// The NLP exactly as the Ipopt backend states it, evaluated at x (exposed for tests):
+// objective 0.5 ||x - x_ref||^2 and its gradient, constraint values g with their bounds, the
+// dense constraint Jacobian (constraints x variables) and, with settings.exact_hessian, the
+// Hessian of obj_factor * f + lambda^T g (else empty). An empty lambda means zeros.
+struct IpoptIkNlpValues {
+  double f = 0.0;
+  Eigen::VectorXd grad_f, g, g_lower, g_upper;
+  Eigen::MatrixXd jacobian, hessian;
+};
+IpoptIkNlpValues evaluate_ipopt_ik_nlp(const IkProblem& problem, const IpoptIkSettings& settings,
+                                       const Eigen::VectorXd& x, const Eigen::VectorXd& x_ref,
+                                       double obj_factor, const Eigen::VectorXd& lambda);
+}  // namespace detail
 
 }  // namespace trajcal
