@@ -24,6 +24,8 @@ build: deps
 demo: build
 	$(TRAJCAL) info --robot medarm
 	$(TRAJCAL) fk --robot medarm --q ready
+	$(TRAJCAL) ik --robot medarm --object "0.40 0 0.75 0 1 0 0" \
+	  --grasp-left "0 0.2 0.05 1 0 0 0" --grasp-right "0 -0.2 0.05 1 0 0 0"
 
 test: build
 	cd $(BUILD_DIR) && ctest --output-on-failure -j$(JOBS)

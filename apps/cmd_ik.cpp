@@ -146,9 +146,9 @@ std::vector<std::string> split(const std::string& s) {
   return out;
 }
 
-void progress(const BenchOptions& o, int done, int total) {
+void progress(const BenchOptions& o, const std::string& solver, int done, int total) {
   if (o.quiet || total < 10 || done % (total / 10) != 0) return;
-  std::fprintf(stderr, "ik-bench: %d/%d samples\n", done, total);
+  std::fprintf(stderr, "ik-bench: %s %d/%d samples\n", solver.c_str(), done, total);
 }
 
 Eigen::VectorXd random_within(const Eigen::VectorXd& lo, const Eigen::VectorXd& hi,
@@ -213,29 +213,34 @@ int run_bench(const BenchOptions& o) {
         throw Error("--solvers: unknown solver '" + name + "' (ceres, ipopt, kdl_nr_jl, kdl_lma)");
       }
     }
+    // The same targets and seeds for every solver; each solver then runs its own pass, so no
+    // solver's caches are evicted by another's between calls.
     const Eigen::VectorXd mid = default_seed(problem);
-    std::mt19937_64 restart_rng(o.rng_seed + 1);
+    std::vector<Eigen::Isometry3d> targets(o.samples);
+    std::vector<Eigen::VectorXd> seeds(o.samples);
     for (int k = 0; k < o.samples; ++k) {
-      const Eigen::VectorXd q_true = random_within(problem.lower, problem.upper, rng);
-      const Eigen::Isometry3d target = chain.tip_pose(q_true);
-      const Eigen::VectorXd seed =
-          o.seed_mode == "mid" ? mid : random_within(problem.lower, problem.upper, rng);
-      for (size_t s = 0; s < solver_names.size(); ++s) {
+      targets[k] = chain.tip_pose(random_within(problem.lower, problem.upper, rng));
+      seeds[k] = o.seed_mode == "mid" ? mid : random_within(problem.lower, problem.upper, rng);
+    }
+    for (size_t s = 0; s < solver_names.size(); ++s) {
+      std::mt19937_64 restart_rng(o.rng_seed + 1);
+      for (int k = 0; k < o.samples; ++k) {
         if (ours[s]) {
-          ours[s]->set_target(0, target);
+          ours[s]->set_target(0, targets[k]);
           ik_options.rng_seed = o.rng_seed + k;
-          record(stats[s], ours[s]->solve(seed, ik_options), ours[s]->problem());
+          record(stats[s], ours[s]->solve(seeds[k], ik_options), ours[s]->problem());
         } else {
-          const baseline::KdlIkResult r = kdl[s]->solve(target, seed, timeout_s, restart_rng);
+          const baseline::KdlIkResult r = kdl[s]->solve(targets[k], seeds[k], timeout_s, restart_rng);
           IkResult as_ours;
           as_ours.status = r.success ? IkStatus::Success : IkStatus::NotConverged;
           as_ours.time_us = r.time_us;
           as_ours.errors.position = r.position_error;
           as_ours.errors.orientation = r.orientation_error;
+          if (r.q.size() == problem.num_variables()) as_ours.q = r.q;
           record(stats[s], as_ours, problem);
         }
+        progress(o, solver_names[s], k + 1, o.samples);
       }
-      progress(o, k + 1, o.samples);
     }
   } else {
     if (!robot.dual_arm) throw Error("robot '" + robot.name + "' is not a dual-arm robot (--dual)");
@@ -256,19 +261,22 @@ int run_bench(const BenchOptions& o) {
     }
     if (ours.empty()) throw Error("--dual: needs --solvers with ceres and/or ipopt");
     const Eigen::VectorXd mid = default_seed(problem);
+    std::vector<Eigen::Isometry3d> lefts(o.samples), rights(o.samples);
+    std::vector<Eigen::VectorXd> seeds(o.samples);
     for (int k = 0; k < o.samples; ++k) {
       const Eigen::VectorXd q_true = random_within(problem.lower, problem.upper, rng);
-      const Eigen::Isometry3d left = arms.left_pose(q_true), right = arms.right_pose(q_true);
-      const Eigen::VectorXd seed =
-          o.seed_mode == "mid" ? mid : random_within(problem.lower, problem.upper, rng);
-      for (size_t s = 0; s < ours.size(); ++s) {
-        ours[s]->set_target(0, left);
-        ours[s]->set_target(1, right);
-        ours[s]->set_relative(left.inverse() * right);
+      arms.poses(q_true, lefts[k], rights[k]);
+      seeds[k] = o.seed_mode == "mid" ? mid : random_within(problem.lower, problem.upper, rng);
+    }
+    for (size_t s = 0; s < ours.size(); ++s) {
+      for (int k = 0; k < o.samples; ++k) {
+        ours[s]->set_target(0, lefts[k]);
+        ours[s]->set_target(1, rights[k]);
+        ours[s]->set_relative(lefts[k].inverse() * rights[k]);
         ik_options.rng_seed = o.rng_seed + k;
-        record(stats[s], ours[s]->solve(seed, ik_options), ours[s]->problem());
+        record(stats[s], ours[s]->solve(seeds[k], ik_options), ours[s]->problem());
+        progress(o, stats[s].solver, k + 1, o.samples);
       }
-      progress(o, k + 1, o.samples);
     }
   }
 

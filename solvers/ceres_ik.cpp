@@ -79,6 +79,7 @@
 #include <vector>
 
 #include "problems/error.hpp"
+#include "solvers/ik_common.hpp"
 #include "solvers/ik_solver.hpp"
 
 namespace trajcal {
@@ -386,14 +387,7 @@ class CeresIk final : public IkSolver {
     if (callback_.called) x_ = callback_.latest;  // Ceres restores the start after an abort
   }
 
-  void random_start(const Eigen::VectorXd& seed) {
-    std::uniform_real_distribution<double> unit(0.0, 1.0);
-    for (int i = 0; i < start_.size(); ++i) {
-      const double lo = std::isfinite(problem_.lower[i]) ? problem_.lower[i] : seed[i] - M_PI;
-      const double hi = std::isfinite(problem_.upper[i]) ? problem_.upper[i] : seed[i] + M_PI;
-      start_[i] = std::clamp(lo + (hi - lo) * unit(rng_), problem_.lower[i], problem_.upper[i]);
-    }
-  }
+  void random_start(const Eigen::VectorXd& seed) { ik_detail::random_start(problem_, seed, rng_, start_); }
 
   bool converged_at_x() { return callback_.converged || evaluator_.errors(x_).converged(problem_); }
 
@@ -417,31 +411,16 @@ IkResult CeresIk::solve(const Eigen::VectorXd& seed_in, const IkOptions& options
   const auto elapsed_us = [&] {
     return std::chrono::duration<double, std::micro>(Clock::now() - t0).count();
   };
-  const int n = problem_.num_variables();
   const auto invalid = [&](const std::string& message) {
     result.status = IkStatus::InvalidInput;
     result.message = "ceres IK: " + message;
     result.time_us = elapsed_us();
     return result;
   };
-  if (seed_in.size() != n)
-    return invalid("the seed has " + plural(static_cast<int>(seed_in.size()), "value") +
-                   ", the problem has " + plural(n, "variable"));
-  for (int i = 0; i < n; ++i)
-    if (!std::isfinite(seed_in[i]))
-      return invalid("seed value " + std::to_string(i + 1) + " ('" + problem_.variable_names[i] +
-                     "') is not finite");
-  if (!(options.timeout_s > 0))
-    return invalid("timeout_s must be positive (got " + std::to_string(options.timeout_s) + ")");
-  if (options.max_attempts < 0) return invalid("max_attempts must be >= 0 (0: unlimited)");
-  if (options.max_iterations < 0) return invalid("max_iterations must be >= 0");
-  if (!std::isfinite(options.timeout_s) && options.max_attempts == 0)
-    return invalid("an infinite timeout_s needs a positive max_attempts");
+  if (const std::string bad = ik_detail::check_inputs(problem_, seed_in, options); !bad.empty())
+    return invalid(bad);
 
-  const auto after = [&](double seconds) {
-    return seconds < 1e6 ? t0 + std::chrono::duration_cast<Clock::duration>(std::chrono::duration<double>(seconds))
-                         : Clock::time_point::max();
-  };
+  const auto after = [&](double seconds) { return ik_detail::deadline_after(t0, seconds); };
   const bool refine = problem_.relative.has_value() && options.max_iterations > 0;
   const Clock::time_point deadline = after(options.timeout_s);
   const Clock::time_point search_deadline =
@@ -449,7 +428,7 @@ IkResult CeresIk::solve(const Eigen::VectorXd& seed_in, const IkOptions& options
   rng_.seed(options.rng_seed);
 
   Eigen::VectorXd seed = seed_in;
-  for (int i = 0; i < n; ++i) seed[i] = std::clamp(seed[i], problem_.lower[i], problem_.upper[i]);
+  ik_detail::clamp_to_bounds(problem_, seed);
 
   double best_cost = std::numeric_limits<double>::infinity();
   double best_distance = std::numeric_limits<double>::infinity();

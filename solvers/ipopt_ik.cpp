@@ -85,6 +85,8 @@
 // output file, and no options file is read. A solver is not thread-safe: one per thread.
 #include "solvers/ipopt_ik.hpp"
 
+#include "solvers/ik_common.hpp"
+
 #include <coin/IpIpoptApplication.hpp>
 #include <coin/IpTNLP.hpp>
 #include <coin/IpUtils.hpp>
@@ -788,12 +790,7 @@ class IpoptIk final : public IkSolver {
   }
 
   void random_start(const Eigen::VectorXd& seed, Eigen::VectorXd& start) {
-    std::uniform_real_distribution<double> unit(0.0, 1.0);
-    for (int i = 0; i < start.size(); ++i) {
-      const double lo = std::isfinite(problem_.lower[i]) ? problem_.lower[i] : seed[i] - kPi;
-      const double hi = std::isfinite(problem_.upper[i]) ? problem_.upper[i] : seed[i] + kPi;
-      start[i] = std::clamp(lo + (hi - lo) * unit(rng_), problem_.lower[i], problem_.upper[i]);
-    }
+    ik_detail::random_start(problem_, seed, rng_, start);
   }
 
   IkProblem problem_;
@@ -818,25 +815,10 @@ IkResult IpoptIk::solve(const Eigen::VectorXd& seed_in, const IkOptions& options
     result.time_us = elapsed_us();
     return result;
   };
-  if (seed_in.size() != n)
-    return invalid("seed has " + std::to_string(seed_in.size()) + " values, the problem has " +
-                   std::to_string(n) + " variables");
-  for (int i = 0; i < n; ++i)
-    if (!std::isfinite(seed_in[i]))
-      return invalid("seed value " + std::to_string(i + 1) + " ('" + problem_.variable_names[i] +
-                     "') is not finite");
-  if (!(options.timeout_s > 0))
-    return invalid("timeout_s must be positive (got " + std::to_string(options.timeout_s) + ")");
-  if (options.max_attempts < 0) return invalid("max_attempts must be >= 0 (0: unlimited)");
-  if (options.max_iterations < 0) return invalid("max_iterations must be >= 0");
-  if (!std::isfinite(options.timeout_s) && options.max_attempts == 0)
-    return invalid("an infinite timeout needs a positive max_attempts");
+  if (const std::string bad = ik_detail::check_inputs(problem_, seed_in, options); !bad.empty())
+    return invalid(bad);
 
-  const Clock::time_point deadline =
-      std::isfinite(options.timeout_s) && options.timeout_s < 1e6
-          ? t0 + std::chrono::duration_cast<Clock::duration>(
-                     std::chrono::duration<double>(options.timeout_s))
-          : Clock::time_point::max();
+  const Clock::time_point deadline = ik_detail::deadline_after(t0, options.timeout_s);
   rng_.seed(options.rng_seed);
   if (options.max_iterations != max_iter_set_) {
     app_->Options()->SetIntegerValue("max_iter", options.max_iterations);
@@ -844,7 +826,7 @@ IkResult IpoptIk::solve(const Eigen::VectorXd& seed_in, const IkOptions& options
   }
 
   Eigen::VectorXd seed = seed_in;
-  for (int i = 0; i < n; ++i) seed[i] = std::clamp(seed[i], problem_.lower[i], problem_.upper[i]);
+  ik_detail::clamp_to_bounds(problem_, seed);
   const Eigen::VectorXd ref = problem_.posture ? problem_.posture->preferred : seed;
   const bool stop_when_feasible =
       settings_.stop_when_feasible && options.search == IkSearch::Speed && !problem_.posture;
