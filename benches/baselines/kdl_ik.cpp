@@ -98,9 +98,15 @@ KdlIkResult KdlIk::solve(const Eigen::Isometry3d& target, const Eigen::VectorXd&
       s.nr->CartToJnt(s.q_init, goal, s.q_out);
     else
       s.lma->CartToJnt(s.q_init, goal, s.q_out);
+    // KDL's solvers may return revolute angles off by whole turns (LMA has no limits at all):
+    // shift each by multiples of 2 pi into its limits where possible, as TRAC-IK does.
     bool within = true;
     for (int i = 0; i < n; ++i) {
       q[i] = s.q_out(i);
+      if (std::isfinite(q[i]) && s.chain->joint_types()[i] != JointType::Prismatic) {
+        while (q[i] < s.q_min(i) - 1e-10 && q[i] + 2 * M_PI <= s.q_max(i) + 1e-10) q[i] += 2 * M_PI;
+        while (q[i] > s.q_max(i) + 1e-10 && q[i] - 2 * M_PI >= s.q_min(i) - 1e-10) q[i] -= 2 * M_PI;
+      }
       within =
           within && std::isfinite(q[i]) && q[i] >= s.q_min(i) - 1e-10 && q[i] <= s.q_max(i) + 1e-10;
     }
