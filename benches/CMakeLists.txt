@@ -9,3 +9,6 @@ add_executable(bench_kinematics bench_kinematics.cpp)
 target_link_libraries(bench_kinematics PRIVATE trajcal::problems trajcal_test_support
                       benchmark::benchmark)
 
+
+add_executable(bench_trajectory bench_trajectory.cpp)
+target_link_libraries(bench_trajectory PRIVATE trajcal::planners benchmark::benchmark)

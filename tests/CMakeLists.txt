@@ -45,10 +45,18 @@ endif()
 
 trajcal_add_test(problems_test_fast_math problems/test_fast_math.cpp)
 trajcal_add_test(problems_test_ik_problem problems/test_ik_problem.cpp)
+trajcal_add_test(problems_test_waypoints_csv problems/test_waypoints_csv.cpp)
 
 # Solver backends (tests/solvers/test_*.cpp mirrors solvers/*.cpp).
 file(GLOB TRAJCAL_SOLVER_TESTS CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/solvers/test_*.cpp)
 foreach(source IN LISTS TRAJCAL_SOLVER_TESTS)
   get_filename_component(stem ${source} NAME_WE)
   trajcal_add_test(solvers_${stem} ${source} LIBS trajcal::solvers)
+endforeach()
+
+# Planners (tests/planners/test_*.cpp mirrors planners/*.cpp).
+file(GLOB TRAJCAL_PLANNER_TESTS CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/planners/test_*.cpp)
+foreach(source IN LISTS TRAJCAL_PLANNER_TESTS)
+  get_filename_component(stem ${source} NAME_WE)
+  trajcal_add_test(planners_${stem} ${source} LIBS trajcal::planners)
 endforeach()
