@@ -11,5 +11,6 @@ Runner register_fk(CLI::App& app);
 Runner register_robots(CLI::App& app);
 Runner register_ik(CLI::App& app);
 Runner register_ik_bench(CLI::App& app);
+Runner register_traj(CLI::App& app);
 
 }  // namespace trajcal::cli

@@ -13,7 +13,7 @@ int main(int argc, char** argv) {
   app.require_subcommand(1);
   app.footer("Run 'trajcal COMMAND --help' for the options of a command.");
   std::map<CLI::App*, Runner> runners;
-  for (auto reg : {register_info, register_fk, register_ik, register_ik_bench, register_robots}) {
+  for (auto reg : {register_info, register_fk, register_ik, register_ik_bench, register_traj, register_robots}) {
     Runner run = reg(app);
     runners[app.get_subcommands({}).back()] = run;
   }

@@ -329,3 +329,62 @@ TEST(CliIkBench, SmallRunPrintsEverySolverAsJson) {
   EXPECT_TRUE(nlohmann::json::parse(dual.out)["solvers"].contains("ceres"));
   expect_bad_input("ik-bench --robot seed-arm --seed-mode sideways", "--seed-mode");
 }
+
+// ---------------------------------------------------------------------------------------
+// trajcal traj
+
+TEST(CliTraj, CartesianWaypointsToCsvAndJsonSummary) {
+  const fs::path wp = write("wp.csv", "x,y,z\n0,0,0\n0.1,0,0\n0.1,0.1,0\n0.2,0.1,0.05\n");
+  const fs::path out = scratch_dir() / "traj.csv";
+  const Result r = run("traj --space cartesian --json --vmax 0.1 --amax 0.5 --jmax 5 --waypoints " + wp.string() +
+                       " --out " + out.string());
+  ASSERT_EQ(r.code, 0) << r.err;
+  const auto j = nlohmann::json::parse(r.out);
+  EXPECT_GT(j["samples"].get<int>(), 100);
+  EXPECT_LE(j["max_chord_error"].get<double>(), 1e-5);
+  EXPECT_LE(j["max_feed_fluctuation"].get<double>(), 1e-4);
+  for (const auto& axis : j["axes"]) {
+    EXPECT_LE(axis["max_velocity"].get<double>(), 0.1 * (1 + 1e-6));
+    EXPECT_LE(axis["max_acceleration"].get<double>(), 0.5 * (1 + 1e-6));
+    EXPECT_LE(axis["max_jerk"].get<double>(), 5 * (1 + 1e-6));
+  }
+  std::ifstream csv(out);
+  std::string header, first, line, last;
+  std::getline(csv, header);
+  EXPECT_EQ(header, "t,x,y,z,d_x,d_y,d_z,dd_x,dd_y,dd_z,ddd_x,ddd_y,ddd_z");
+  std::getline(csv, first);
+  int rows = 1;
+  while (std::getline(csv, line)) {
+    last = line;
+    ++rows;
+  }
+  EXPECT_EQ(rows, j["samples"].get<int>());
+  EXPECT_EQ(first.rfind("0.000000,0,0,0,", 0), 0u) << first;
+  EXPECT_NE(last.find(",0.2,0.1,0.05,"), std::string::npos) << last;  // ends at the last waypoint
+}
+
+TEST(CliTraj, JointWaypointsUseTheRobot) {
+  const fs::path wp = write("wj.csv",
+                            "joint1,joint2,joint3,joint4,joint5,joint6,joint7\n0,0,0,0,0,0,0\n"
+                            "0.5,0.2,0,0.3,0,0,0\n1,0,0.2,0,0,0.1,0\n");
+  const Result r = run("traj --robot seed-arm --amax 2 --jmax 20 --waypoints " + wp.string() + " --out " +
+                       (scratch_dir() / "tj.csv").string());
+  ASSERT_EQ(r.code, 0) << r.err;
+  EXPECT_NE(r.out.find("joint7"), std::string::npos);
+}
+
+TEST(CliTraj, BadWaypointFiles) {
+  const std::string out = " --vmax 1 --amax 1 --jmax 1 --out " + (scratch_dir() / "bad.csv").string();
+  expect_bad_input("traj --waypoints " + write("ragged.csv", "x,y\n0,0\n1\n").string() + out, "ragged.csv:3");
+  expect_bad_input("traj --waypoints " + write("nan.csv", "x,y\n0,0\n1,nan\n").string() + out, "not finite");
+  expect_bad_input("traj --waypoints " + write("one.csv", "x,y\n0,0\n").string() + out, "at least 2 waypoints");
+  expect_bad_input("traj --waypoints " + write("rep.csv", "x,y\n0,0\n0,0\n").string() + out, "repeats");
+  expect_bad_input("traj --robot seed-arm --waypoints " + write("dim.csv", "x,y\n0,0\n1,1\n").string() + out,
+                   "has 7 joints");
+  expect_bad_input("traj --space cartesian --waypoints " + write("c2.csv", "x,y\n0,0\n1,1\n").string() + out,
+                   "3 axes");
+  expect_bad_input("traj --waypoints " + write("ok.csv", "x,y\n0,0\n1,1\n").string() + " --out " +
+                       (scratch_dir() / "bad.csv").string(),
+                   "jerk limits");
+  EXPECT_FALSE(fs::exists(scratch_dir() / "bad.csv"));
+}
