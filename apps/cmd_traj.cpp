@@ -6,10 +6,13 @@
 #include <filesystem>
 #include <fstream>
 #include <iostream>
+#include <optional>
 
 #include "apps/cli_common.hpp"
 #include "apps/commands.hpp"
+#include "planners/cartesian_path.hpp"
 #include "planners/feedrate.hpp"
+#include "problems/configuration.hpp"
 #include "planners/nurbs.hpp"
 #include "problems/error.hpp"
 #include "problems/waypoints_csv.hpp"
@@ -18,7 +21,7 @@ namespace trajcal::cli {
 namespace {
 
 struct TrajOptions : CommonOptions {
-  std::string waypoints, space = "joint", limits, out;
+  std::string waypoints, space = "joint", limits, out, chain, seed;
   double vmax = 0, amax = 0, jmax = 0, feed = 0, chord_tol = 1e-5, rate = 1000;
   bool use_robot = false;
 };
@@ -67,7 +70,8 @@ void load_limits(const std::string& path, int dim, FeedrateParams& p) {
   }
 }
 
-void write_csv(const std::string& path, const std::vector<std::string>& names, const TrajectoryResult& r) {
+void write_csv(const std::string& path, const std::vector<std::string>& names, const TrajectoryResult& r,
+               const std::vector<std::string>& joint_names = {}, const std::vector<Eigen::VectorXd>* joints = nullptr) {
   const std::string tmp = path + ".part";
   {
     std::ofstream out(tmp);
@@ -75,14 +79,21 @@ void write_csv(const std::string& path, const std::vector<std::string>& names, c
     out << "t";
     for (const char* prefix : {"", "d_", "dd_", "ddd_"})
       for (const auto& n : names) out << "," << prefix << n;
+    for (const auto& n : joint_names) out << "," << n;
     out << "\n";
     char buffer[32];
-    for (const TrajectorySample& s : r.samples) {
+    for (size_t k = 0; k < r.samples.size(); ++k) {
+      const TrajectorySample& s = r.samples[k];
       std::snprintf(buffer, sizeof buffer, "%.6f", s.t);
       out << buffer;
       for (const Eigen::VectorXd* v : {&s.position, &s.velocity, &s.acceleration, &s.jerk})
         for (Eigen::Index i = 0; i < v->size(); ++i) {
           std::snprintf(buffer, sizeof buffer, "%.12g", (*v)[i]);
+          out << "," << buffer;
+        }
+      if (joints)
+        for (Eigen::Index i = 0; i < (*joints)[k].size(); ++i) {
+          std::snprintf(buffer, sizeof buffer, "%.12g", (*joints)[k][i]);
           out << "," << buffer;
         }
       out << "\n";
@@ -127,6 +138,9 @@ Runner register_traj(CLI::App& app) {
   cmd->add_option("--chord-tol", o->chord_tol, "chord error tolerance [unit]")->capture_default_str();
   cmd->add_option("--rate", o->rate, "sampling rate [Hz]")->capture_default_str();
   cmd->add_option("--out,-o", o->out, "output CSV")->required();
+  cmd->add_option("--chain,-c", o->chain, "cartesian with --robot: chain whose tip follows the path (IK per sample)");
+  cmd->add_option("--seed", o->seed, "cartesian with --robot: start configuration of the chain (default: limit midpoints); "
+                                     "its tip orientation is held along the path");
   return [o, cmd] {
     o->use_robot = cmd->count("--robot") > 0;
     if (o->space != "joint" && o->space != "cartesian") throw Error("--space must be joint or cartesian");
@@ -140,7 +154,7 @@ Runner register_traj(CLI::App& app) {
     FeedrateParams p;
     p.sample_period = 1.0 / o->rate;
     p.chord_tolerance = o->chord_tol;
-    p.max_feed = p.max_path_acceleration = p.max_path_jerk = 1e9;  // the axis limits bound them
+    p.max_feed = p.max_path_acceleration = p.max_path_jerk = 0.0;  // 0: derived below
     if (o->use_robot && o->space == "joint") {
       const Robot robot = load_robot(o->robot);
       if (dim != robot.model->nq()) {
@@ -163,6 +177,12 @@ Runner register_traj(CLI::App& app) {
     if (o->amax > 0) p.axis_acceleration = Eigen::VectorXd::Constant(dim, o->amax);
     if (o->jmax > 0) p.axis_jerk = Eigen::VectorXd::Constant(dim, o->jmax);
     if (o->feed > 0) p.max_feed = o->feed;
+    // Unset path bounds: the norm of the axis limits, which the axis limits themselves always
+    // keep the path below (so these never bind, but stay finite and meaningful).
+    if (p.axis_velocity.size() && !(p.max_feed > 0)) p.max_feed = p.axis_velocity.norm();
+    if (p.axis_acceleration.size() && !(p.max_path_acceleration > 0))
+      p.max_path_acceleration = p.axis_acceleration.norm();
+    if (p.axis_jerk.size() && !(p.max_path_jerk > 0)) p.max_path_jerk = p.axis_jerk.norm();
     for (double v : {o->vmax, o->amax, o->jmax, o->feed})
       if (v < 0 || !std::isfinite(v)) throw Error("--vmax/--amax/--jmax/--feed must be positive");
     if (p.axis_velocity.size() == 0 || p.axis_acceleration.size() == 0 || p.axis_jerk.size() == 0)
@@ -174,9 +194,29 @@ Runner register_traj(CLI::App& app) {
       std::cerr << "trajcal: traj: infeasible: " << r.message << "\n";
       return 1;
     }
-    write_csv(o->out, table.axis_names, r);
+    // Cartesian path on a robot: IK for every sample, warm-started from the previous one.
+    std::optional<CartesianIkResult> ik;
+    std::vector<std::string> joint_names;
+    if (o->use_robot && o->space == "cartesian") {
+      const Robot robot = load_robot(o->robot);
+      Chain chain;
+      if (!o->chain.empty()) chain = robot.resolve_chain(o->chain);
+      else if (robot.chains.size() == 1) chain = robot.chains[0].chain;
+      else throw Error("--space cartesian with robot '" + robot.name + "': pick the chain with --chain");
+      Eigen::VectorXd seed(chain.dof());
+      for (int i = 0; i < chain.dof(); ++i)
+        seed[i] = std::isfinite(chain.lower_limits()[i]) && std::isfinite(chain.upper_limits()[i])
+                      ? 0.5 * (chain.lower_limits()[i] + chain.upper_limits()[i]) : 0.0;
+      if (!o->seed.empty()) {
+        seed = parse_vector(o->seed, "--seed");
+        check_configuration(seed, chain.joint_names(), chain.lower_limits(), chain.upper_limits(), "--seed");
+      }
+      ik = solve_cartesian_path(chain, seed, r);
+      for (const auto& n : chain.joint_names()) joint_names.push_back("q_" + n);
+    }
+    write_csv(o->out, table.axis_names, r, joint_names, ik ? &ik->q : nullptr);
     if (o->json) {
-      std::cout << nlohmann::json{{"waypoints", o->waypoints},
+      nlohmann::json summary{{"waypoints", o->waypoints},
                                   {"space", o->space},
                                   {"out", o->out},
                                   {"samples", r.samples.size()},
@@ -189,10 +229,19 @@ Runner register_traj(CLI::App& app) {
                                   {"max_feed_fluctuation", r.max_feed_fluctuation},
                                   {"corners", r.corners},
                                   {"planning_time_us", r.planning_time_us},
-                                  {"axes", axis_json(table.axis_names, r, p)}}
-                       .dump(2)
-                << "\n";
-      return 0;
+                                  {"axes", axis_json(table.axis_names, r, p)}};
+      if (ik)
+        summary["ik"] = {{"success", ik->success},
+                         {"message", ik->message},
+                         {"max_overlap_error_m", ik->max_position_error},
+                         {"max_orientation_error_rad", ik->max_orientation_error},
+                         {"failed_samples", ik->failed_samples},
+                         {"within_limits", ik->within_limits},
+                         {"velocity_feasible", ik->velocity_feasible},
+                         {"max_joint_velocity", to_json(ik->max_joint_velocity)},
+                         {"time_us", ik->time_us}};
+      std::cout << summary.dump(2) << "\n";
+      return ik && !ik->success ? 1 : 0;
     }
     std::printf("traj: %zu waypoints, %d axes (%s) -> %zu samples at %.0f Hz, duration %.3f s, path length %.6g\n",
                 static_cast<size_t>(table.points.cols()), dim, o->space.c_str(), r.samples.size(), o->rate,
@@ -205,8 +254,14 @@ Runner register_traj(CLI::App& app) {
       std::printf("  %-16s %12.6g %12.6g %12.6g %12.6g %12.6g %12.6g\n", table.axis_names[i].c_str(),
                   r.max_velocity[i], p.axis_velocity[i], r.max_acceleration[i], p.axis_acceleration[i],
                   r.max_jerk[i], p.axis_jerk[i]);
+    if (ik)
+      std::printf("  IK along the path: %s; overlap error %.2e m, orientation %.2e rad, failed samples %d, "
+                  "within limits %s, joint velocities %s, %.1f ms\n",
+                  ik->success ? "feasible" : ik->message.c_str(), ik->max_position_error, ik->max_orientation_error,
+                  ik->failed_samples, ik->within_limits ? "yes" : "no", ik->velocity_feasible ? "ok" : "EXCEEDED",
+                  ik->time_us / 1e3);
     std::printf("  written: %s\n", o->out.c_str());
-    return 0;
+    return ik && !ik->success ? 1 : 0;
   };
 }
 

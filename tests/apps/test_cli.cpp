@@ -388,3 +388,22 @@ TEST(CliTraj, BadWaypointFiles) {
                    "jerk limits");
   EXPECT_FALSE(fs::exists(scratch_dir() / "bad.csv"));
 }
+
+TEST(CliTraj, CartesianPathThroughIkOnTheSeedArm) {
+  // Starts at FK of the seed configuration; every 1 ms sample is solved by IK.
+  const fs::path wp = write("wc.csv", "x,y,z\n0.00048,-0.12732,1.08462\n0.03,-0.12,1.08\n0.05,-0.10,1.07\n");
+  const Result r = run("traj --robot seed-arm --space cartesian --json --seed \"0.2 0.5 0.1 0.9 0.1 0.6 0\" "
+                       "--vmax 0.05 --amax 0.5 --jmax 5 --waypoints " + wp.string() + " --out " +
+                       (scratch_dir() / "tc.csv").string());
+  ASSERT_EQ(r.code, 0) << r.err << r.out;
+  const auto j = nlohmann::json::parse(r.out);
+  EXPECT_TRUE(j["ik"]["success"].get<bool>());
+  EXPECT_LE(j["ik"]["max_overlap_error_m"].get<double>(), 1e-6);
+  EXPECT_TRUE(j["ik"]["within_limits"].get<bool>());
+  EXPECT_TRUE(j["ik"]["velocity_feasible"].get<bool>());
+  EXPECT_LE(j["max_feed_fluctuation"].get<double>(), 1e-4);
+  std::ifstream csv(scratch_dir() / "tc.csv");
+  std::string header;
+  std::getline(csv, header);
+  EXPECT_NE(header.find(",q_joint1,"), std::string::npos) << header;
+}
