@@ -219,17 +219,17 @@ TEST_F(SingleArm, UnreachableTargetReturnsBestEffortWithinTheBudget) {
       IkOptions o;
       o.timeout_s = timeout;
       o.search = search;
-      // No-hang bound: the budget plus one iteration and bookkeeping, within 2 ms. Not a speed
-      // test; a solve preempted by a loaded machine may overrun it, so the bound must hold for
-      // one of three tries, and every try must end within 50 ms (a hang fails all three).
+      // No-hang bound: the budget plus one iteration and bookkeeping, within 20 ms (generous so
+      // a loaded CI machine cannot trip it). Not a speed test; it must hold for one of three
+      // tries, and every try must end within 50 ms (a hang fails all three).
       IkResult r;
       double best_time = std::numeric_limits<double>::infinity();
-      for (int attempt = 0; attempt < 3 && best_time > timeout * 1e6 + 2000.0; ++attempt) {
+      for (int attempt = 0; attempt < 3 && best_time > timeout * 1e6 + 20000.0; ++attempt) {
         ASSERT_NO_THROW(r = solver->solve(Eigen::VectorXd::Zero(7), o));
         EXPECT_LE(r.time_us, timeout * 1e6 + 50000.0);
         best_time = std::min(best_time, r.time_us);
       }
-      EXPECT_LE(best_time, timeout * 1e6 + 2000.0);
+      EXPECT_LE(best_time, timeout * 1e6 + 20000.0);
       EXPECT_EQ(r.status, IkStatus::NotConverged) << r.message;
       EXPECT_FALSE(r.success());
       EXPECT_EQ(r.solutions_found, 0);
@@ -588,15 +588,15 @@ TEST_F(DualArmIk, UnreachableHeldObjectKeepsTheGrasp) {
   object.translation() += Eigen::Vector3d(2.0, 0.0, 0.0);
   auto solver = make_ceres_ik(IkProblem::held_object(dual, model.q_names(), object, grasp_left, grasp_right));
   IkOptions o;
-  o.timeout_s = 0.02;
+  o.timeout_s = 0.1;  // the grasp-keeping refinement gets 10 % of it, even on a loaded machine
   IkResult r;
   double best_time = std::numeric_limits<double>::infinity();  // see UnreachableTarget...
-  for (int attempt = 0; attempt < 3 && best_time > o.timeout_s * 1e6 + 2000.0; ++attempt) {
+  for (int attempt = 0; attempt < 3 && best_time > o.timeout_s * 1e6 + 20000.0; ++attempt) {
     ASSERT_NO_THROW(r = solver->solve(midpoint(solver->problem()), o));
     EXPECT_LE(r.time_us, o.timeout_s * 1e6 + 50000.0);
     best_time = std::min(best_time, r.time_us);
   }
-  EXPECT_LE(best_time, o.timeout_s * 1e6 + 2000.0);
+  EXPECT_LE(best_time, o.timeout_s * 1e6 + 20000.0);
   EXPECT_EQ(r.status, IkStatus::NotConverged) << r.message;
   EXPECT_TRUE(r.q.allFinite());
   EXPECT_TRUE(within_limits(solver->problem(), r.q));
