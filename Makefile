@@ -36,6 +36,7 @@ YUMI   = $(SHARED_DIR)/robots/yumi/yumi.urdf
 
 bench: build
 	$(BUILD_DIR)/benches/bench_kinematics
+	$(BUILD_DIR)/benches/bench_trajectory
 	$(TRAJCAL) ik-bench --robot seed-arm --samples $(BENCH_SAMPLES)
 	$(TRAJCAL) ik-bench --robot seed-arm --samples $(BENCH_SAMPLES) --seed-mode random
 	@if [ -f $(BAXTER) ]; then \
