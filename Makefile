@@ -26,6 +26,9 @@ demo: build
 	$(TRAJCAL) fk --robot medarm --q ready
 	$(TRAJCAL) ik --robot medarm --object "0.40 0 0.75 0 1 0 0" \
 	  --grasp-left "0 0.2 0.05 1 0 0 0" --grasp-right "0 -0.2 0.05 1 0 0 0"
+	$(TRAJCAL) traj --robot seed-arm --space cartesian --seed "0.2 0.5 0.1 0.9 0.1 0.6 0" \
+	  --waypoints examples/trajectories/seed_arm_sinusoid.csv --vmax 0.05 --amax 0.5 --jmax 5 \
+	  --out $(BUILD_DIR)/demo_sinusoid.csv
 
 test: build
 	cd $(BUILD_DIR) && ctest --output-on-failure -j$(JOBS)

@@ -230,7 +230,8 @@ int run_bench(const BenchOptions& o) {
           ik_options.rng_seed = o.rng_seed + k;
           record(stats[s], ours[s]->solve(seeds[k], ik_options), ours[s]->problem());
         } else {
-          const baseline::KdlIkResult r = kdl[s]->solve(targets[k], seeds[k], timeout_s, restart_rng);
+          const baseline::KdlIkResult r =
+              kdl[s]->solve(targets[k], seeds[k], timeout_s, restart_rng);
           IkResult as_ours;
           as_ours.status = r.success ? IkStatus::Success : IkStatus::NotConverged;
           as_ours.time_us = r.time_us;

@@ -1,6 +1,7 @@
 // trajcal: command-line front end. Thin by design: parse, call the libraries, print.
 #include <iostream>
-#include <map>
+#include <utility>
+#include <vector>
 
 #include "apps/cli_common.hpp"
 #include "apps/commands.hpp"
@@ -12,10 +13,11 @@ int main(int argc, char** argv) {
   app.set_version_flag("--version", "trajcal 0.1.0");
   app.require_subcommand(1);
   app.footer("Run 'trajcal COMMAND --help' for the options of a command.");
-  std::map<CLI::App*, Runner> runners;
-  for (auto reg : {register_info, register_fk, register_ik, register_ik_bench, register_traj, register_robots}) {
+  std::vector<std::pair<CLI::App*, Runner>> runners;  // in registration order
+  for (auto reg : {register_info, register_fk, register_ik, register_ik_bench, register_traj,
+                   register_robots}) {
     Runner run = reg(app);
-    runners[app.get_subcommands({}).back()] = run;
+    runners.emplace_back(app.get_subcommands({}).back(), run);
   }
   if (argc > 1 && argv[1][0] != '-') {
     std::string known;

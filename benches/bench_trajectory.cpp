@@ -59,8 +59,8 @@ double trapezoid_duration(const Eigen::MatrixXd& W, const trajcal::FeedrateParam
   for (int j = 0; j + 1 < W.cols(); ++j) {
     double seg = 0.0;
     for (int i = 0; i < W.rows(); ++i)
-      seg = std::max(seg, trapezoid_time(W(i, j + 1) - W(i, j), P.axis_velocity[i],
-                                         P.axis_acceleration[i]));
+      seg = std::max(
+          seg, trapezoid_time(W(i, j + 1) - W(i, j), P.axis_velocity[i], P.axis_acceleration[i]));
     total += seg;
   }
   return total;
@@ -95,7 +95,7 @@ std::unique_ptr<Fixture> make_fixture() {
   P.max_feed = 1e3;  // path limits out of the way: the per-axis limits decide
   P.max_path_acceleration = 1e4;
   P.max_path_jerk = 1e6;
-  P.chord_tolerance = 1e-5;  // rad
+  P.chord_tolerance = 1e-5;                                    // rad
   P.axis_velocity = Eigen::VectorXd::Constant(kDim, 1.5);      // rad/s
   P.axis_acceleration = Eigen::VectorXd::Constant(kDim, 5.0);  // rad/s²
   P.axis_jerk = Eigen::VectorXd::Constant(kDim, 50.0);         // rad/s³
@@ -107,8 +107,7 @@ std::unique_ptr<Fixture> make_fixture() {
   W.resize(kDim, 100);
   W.col(0).setZero();
   for (int j = 1; j < 100; ++j)
-    for (int i = 0; i < kDim; ++i)
-      W(i, j) = W(i, j - 1) + (sign(rng) < 0 ? -1.0 : 1.0) * step(rng);
+    for (int i = 0; i < kDim; ++i) W(i, j) = W(i, j - 1) + (sign(rng) < 0 ? -1.0 : 1.0) * step(rng);
   Eigen::MatrixXd& S = f->smooth.waypoints;
   S.resize(kDim, 100);
   for (int i = 0; i < kDim; ++i) {
@@ -214,13 +213,12 @@ int main(int argc, char** argv) {
   if (const auto plan = reporter.ns("BM_Plan100Waypoints14D"))
     std::printf("  plan 100 waypoints 14-D, random walk (fit + plan, %zu samples): %.2f ms\n",
                 f.walk.plan.samples.size(), *plan * 1e-6);
-  for (const auto& [label, c] : {std::pair<const char*, const PathCase*>{"random walk", &f.walk},
-                                 {"smooth", &f.smooth}})
+  for (const auto& [label, c] :
+       {std::pair<const char*, const PathCase*>{"random walk", &f.walk}, {"smooth", &f.smooth}})
     std::printf(
         "  duration %s: ours %.3f s, trapezoid baseline (stop at every waypoint) %.3f s, "
         "ratio ours/baseline %.3f\n",
-        label, c->plan.duration, c->trapezoid_duration,
-        c->plan.duration / c->trapezoid_duration);
+        label, c->plan.duration, c->trapezoid_duration, c->plan.duration / c->trapezoid_duration);
   if (step) {
     const bool fast = *step <= 1000.0;
     std::printf("\nTarget (14-D interpolation step <= 1 us): %s (%.1f ns %s 1000 ns)\n",

@@ -14,9 +14,9 @@ CartesianIkResult solve_cartesian_path(const Chain& chain, const Eigen::VectorXd
                                        const CartesianIkParams& params) {
   const auto t0 = std::chrono::steady_clock::now();
   if (q_start.size() != chain.dof())
-    throw Error("cartesian path: q_start has " + std::to_string(q_start.size()) + " values, chain " +
-                chain.base_frame() + " -> " + chain.tip_frame() + " has " + std::to_string(chain.dof()) +
-                " joints");
+    throw Error("cartesian path: q_start has " + std::to_string(q_start.size()) +
+                " values, chain " + chain.base_frame() + " -> " + chain.tip_frame() + " has " +
+                std::to_string(chain.dof()) + " joints");
   if (trajectory.samples.empty()) throw Error("cartesian path: the trajectory has no samples");
   if (trajectory.samples.front().position.size() != 3)
     throw Error("cartesian path: the trajectory must be 3-D (x, y, z), it has " +
@@ -38,9 +38,8 @@ CartesianIkResult solve_cartesian_path(const Chain& chain, const Eigen::VectorXd
   out.max_joint_velocity = Eigen::VectorXd::Zero(n);
   out.q.reserve(trajectory.samples.size());
   Eigen::VectorXd q = q_start;
-  const double T = trajectory.samples.size() > 1
-                       ? trajectory.samples[1].t - trajectory.samples[0].t
-                       : 1e-3;
+  const double T =
+      trajectory.samples.size() > 1 ? trajectory.samples[1].t - trajectory.samples[0].t : 1e-3;
   for (size_t k = 0; k < trajectory.samples.size(); ++k) {
     target.linear() = held;
     target.translation() = trajectory.samples[k].position;
@@ -53,22 +52,25 @@ CartesianIkResult solve_cartesian_path(const Chain& chain, const Eigen::VectorXd
     }
     out.q.push_back(q);
     const Eigen::Isometry3d fk = chain.tip_pose(q);
-    out.max_position_error = std::max(out.max_position_error, (fk.translation() - target.translation()).norm());
+    out.max_position_error =
+        std::max(out.max_position_error, (fk.translation() - target.translation()).norm());
     if (params.hold_orientation)
       out.max_orientation_error =
           std::max(out.max_orientation_error, rotation_log(fk.linear() * held.transpose()).norm());
     for (int i = 0; i < n; ++i)
-      if (q[i] < chain.lower_limits()[i] - 1e-10 || q[i] > chain.upper_limits()[i] + 1e-10) out.within_limits = false;
+      if (q[i] < chain.lower_limits()[i] - 1e-10 || q[i] > chain.upper_limits()[i] + 1e-10)
+        out.within_limits = false;
   }
   for (int i = 0; i < n; ++i)
     if (out.max_joint_velocity[i] > chain.velocity_limits()[i]) out.velocity_feasible = false;
   out.success = out.failed_samples == 0 && out.within_limits && out.velocity_feasible;
   if (out.failed_samples > 0)
-    out.message = std::to_string(out.failed_samples) + " of " + std::to_string(trajectory.samples.size()) +
-                  " samples had no IK solution";
+    out.message = std::to_string(out.failed_samples) + " of " +
+                  std::to_string(trajectory.samples.size()) + " samples had no IK solution";
   else if (!out.velocity_feasible)
     out.message = "the joint motion exceeds a joint velocity limit (slow the Cartesian feed)";
-  out.time_us = std::chrono::duration<double, std::micro>(std::chrono::steady_clock::now() - t0).count();
+  out.time_us =
+      std::chrono::duration<double, std::micro>(std::chrono::steady_clock::now() - t0).count();
   return out;
 }
 

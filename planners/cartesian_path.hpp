@@ -14,17 +14,17 @@ namespace trajcal {
 
 struct CartesianIkParams {
   std::string backend = "ceres";
-  double tolerance = 1e-7;     // m and rad, per sample
-  double timeout_s = 0.005;    // per sample
+  double tolerance = 1e-7;       // m and rad, per sample
+  double timeout_s = 0.005;      // per sample
   bool hold_orientation = true;  // false: position-only targets
 };
 
 struct CartesianIkResult {
   bool success = false;  // every sample solved, within limits and joint velocity limits
   std::string message;
-  std::vector<Eigen::VectorXd> q;     // one joint vector per trajectory sample
-  double max_position_error = 0.0;    // max |FK(q_k) - x_k| [m] (the IK -> FK overlap error)
-  double max_orientation_error = 0.0; // [rad] (0 with hold_orientation = false)
+  std::vector<Eigen::VectorXd> q;      // one joint vector per trajectory sample
+  double max_position_error = 0.0;     // max |FK(q_k) - x_k| [m] (the IK -> FK overlap error)
+  double max_orientation_error = 0.0;  // [rad] (0 with hold_orientation = false)
   int failed_samples = 0;
   bool within_limits = true;
   Eigen::VectorXd max_joint_velocity;  // max |q_k - q_{k-1}| / T per joint [rad/s]

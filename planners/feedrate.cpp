@@ -80,8 +80,8 @@ void check_axis(const Eigen::VectorXd& v, const char* name, int dim) {
 
 constexpr double kGauss3X[3] = {-0.7745966692414834, 0.0, 0.7745966692414834};
 constexpr double kGauss3W[3] = {5.0 / 9.0, 8.0 / 9.0, 5.0 / 9.0};
-constexpr double kGauss5X[5] = {-0.9061798459386640, -0.5384693101056831, 0.0,
-                                0.5384693101056831, 0.9061798459386640};
+constexpr double kGauss5X[5] = {-0.9061798459386640, -0.5384693101056831, 0.0, 0.5384693101056831,
+                                0.9061798459386640};
 constexpr double kGauss5W[5] = {0.2369268850561891, 0.4786286704993665, 0.5688888888888889,
                                 0.4786286704993665, 0.2369268850561891};
 
@@ -133,7 +133,7 @@ struct RawProfile {
 
 struct Grid {
   std::vector<double> u, s;
-  std::vector<double> vlim;  // all bounds
+  std::vector<double> vlim;   // all bounds
   std::vector<double> vcurv;  // curvature-caused bounds only (corners)
   double A = 0.0, J = 0.0;    // effective path acceleration / jerk
   double max_ds = 0.0;
@@ -227,13 +227,15 @@ Grid build_grid(const NurbsCurve& curve, const FeedrateParams& P) {
     }
     double vl = vc;
     for (int ax = 0; ax < dim; ++ax) {
-      const double a1 = std::abs(xs(ax, i)), a2 = std::abs(xss(ax, i)),
-                   a3 = std::abs(xsss(ax, i));
+      const double a1 = std::abs(xs(ax, i)), a2 = std::abs(xss(ax, i)), a3 = std::abs(xsss(ax, i));
       if (has_v && a1 > 0.0) vl = std::min(vl, P.axis_velocity[ax] / a1);
-      if (has_a && a2 > 0.0) vc = std::min(vc, std::sqrt(P.axis_acceleration[ax] * (1.0 - kAccTangential) / a2));
+      if (has_a && a2 > 0.0)
+        vc = std::min(vc, std::sqrt(P.axis_acceleration[ax] * (1.0 - kAccTangential) / a2));
       if (has_j) {
         if (a3 > 0.0) vc = std::min(vc, std::cbrt(P.axis_jerk[ax] * kJerkCubic / a3));
-        if (a2 > 0.0) vc = std::min(vc, P.axis_jerk[ax] * (1.0 - kJerkCubic - kJerkTangential) / (3.0 * a2 * g.A));
+        if (a2 > 0.0)
+          vc = std::min(vc,
+                        P.axis_jerk[ax] * (1.0 - kJerkCubic - kJerkTangential) / (3.0 * a2 * g.A));
       }
     }
     g.vcurv[i] = std::max(floor, vc * margin);
@@ -244,8 +246,10 @@ Grid build_grid(const NurbsCurve& curve, const FeedrateParams& P) {
     if (!degenerate[i]) continue;
     std::size_t best = n;
     for (std::size_t dist = 1; dist < n && best == n; ++dist) {
-      if (i >= dist && !degenerate[i - dist]) best = i - dist;
-      else if (i + dist < n && !degenerate[i + dist]) best = i + dist;
+      if (i >= dist && !degenerate[i - dist])
+        best = i - dist;
+      else if (i + dist < n && !degenerate[i + dist])
+        best = i + dist;
     }
     g.vlim[i] = best < n ? g.vlim[best] : floor;
     g.vcurv[i] = best < n ? g.vcurv[best] : floor;
@@ -339,8 +343,8 @@ FeedProfile filter_profile(const RawProfile& raw, double tau, double T, long max
   const double total = raw.t_end + tau;
   const long N = std::max(1L, static_cast<long>(std::ceil(total / T)));
   if (N + 1 > max_samples)
-    throw Error(cat("plan_trajectory: the trajectory would need ", N + 1,
-                    " samples (duration ", total, " s); raise the limits or the sample period"));
+    throw Error(cat("plan_trajectory: the trajectory would need ", N + 1, " samples (duration ",
+                    total, " s); raise the limits or the sample period"));
   const double alpha = N * T / total;
   alpha_out = alpha;
 
@@ -367,8 +371,8 @@ FeedProfile filter_profile(const RawProfile& raw, double tau, double T, long max
       const double dt = b0 * alpha - q.t0;  // scaled time
       sf = q.s0 + dt * (q.v0 + dt * (0.5 * q.a0 + dt * q.j / 6.0));
     }
-    prof.segments.push_back({b0 * alpha, sf, vf / alpha, af / (alpha * alpha),
-                             jf / (alpha * alpha * alpha)});
+    prof.segments.push_back(
+        {b0 * alpha, sf, vf / alpha, af / (alpha * alpha), jf / (alpha * alpha * alpha)});
   }
   if (prof.segments.empty()) prof.segments.push_back({0.0, 0.0, 0.0, 0.0, 0.0});
   prof.segments.front().t0 = 0.0;
@@ -398,8 +402,7 @@ FeedProfile build_profile(const Grid& g, const std::vector<double>& vlim, double
     std::size_t j = 0, cur = 0, cr0 = 0, cr1 = 0;
     for (std::size_t m = 0; m < prof.segments.size(); ++m) {
       const FeedProfile::Segment& sg = prof.segments[m];
-      const double t_next =
-          m + 1 < prof.segments.size() ? prof.segments[m + 1].t0 : prof.duration;
+      const double t_next = m + 1 < prof.segments.size() ? prof.segments[m + 1].t0 : prof.duration;
       for (double t : {sg.t0, 0.5 * (sg.t0 + t_next)}) {
         double sf, vf, af, jf;
         prof.evaluate(t, cur, sf, vf, af, jf);
@@ -662,8 +665,7 @@ TrajectoryResult plan_trajectory(const NurbsCurve& curve, const FeedrateParams& 
         auto upd = [&](double q, const char* what) {
           if (q > ratio) ratio = q, worst_axis = ax, worst_what = what;
         };
-        if (P.axis_velocity.size())
-          upd(std::abs(x.velocity[ax]) / P.axis_velocity[ax], "velocity");
+        if (P.axis_velocity.size()) upd(std::abs(x.velocity[ax]) / P.axis_velocity[ax], "velocity");
         if (P.axis_acceleration.size())
           upd(std::sqrt(std::abs(x.acceleration[ax]) / P.axis_acceleration[ax]), "acceleration");
         if (P.axis_jerk.size()) upd(std::cbrt(std::abs(x.jerk[ax]) / P.axis_jerk[ax]), "jerk");
@@ -677,8 +679,7 @@ TrajectoryResult plan_trajectory(const NurbsCurve& curve, const FeedrateParams& 
         const double lam = dd > 0.0 ? std::clamp(w.dot(dvec) / dd, 0.0, 1.0) : 0.0;
         const double e = (w - lam * dvec).norm();
         r.max_chord_error = std::max(r.max_chord_error, e);
-        if (e > P.chord_tolerance * (1.0 + kRel) &&
-            std::sqrt(e / P.chord_tolerance) > ratio) {
+        if (e > P.chord_tolerance * (1.0 + kRel) && std::sqrt(e / P.chord_tolerance) > ratio) {
           ratio = std::sqrt(e / P.chord_tolerance), worst_axis = -1, worst_what = "chord error";
         }
         // feed fluctuation
@@ -696,8 +697,8 @@ TrajectoryResult plan_trajectory(const NurbsCurve& curve, const FeedrateParams& 
         if (first_violation.empty())
           first_violation = worst_axis < 0
                                 ? cat(worst_what, " at t = ", x.t, " s")
-                                : cat("axis ", worst_axis, " ", worst_what, " at t = ", x.t,
-                                      " s (", ratio, "x the limit in feed terms)");
+                                : cat("axis ", worst_axis, " ", worst_what, " at t = ", x.t, " s (",
+                                      ratio, "x the limit in feed terms)");
       }
     }
     if (violations.empty()) {

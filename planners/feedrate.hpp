@@ -18,11 +18,11 @@
 namespace trajcal {
 
 struct FeedrateParams {
-  double sample_period = 1e-3;     // T [s]
-  double max_feed = 0.1;           // path speed bound [units/s]
+  double sample_period = 1e-3;         // T [s]
+  double max_feed = 0.1;               // path speed bound [units/s]
   double max_path_acceleration = 1.0;  // tangential [units/s^2]
   double max_path_jerk = 10.0;         // tangential [units/s^3]
-  double chord_tolerance = 1e-5;   // δ [units]: V <= (2/T) sqrt(ρ² − (ρ − δ)²)
+  double chord_tolerance = 1e-5;       // δ [units]: V <= (2/T) sqrt(ρ² − (ρ − δ)²)
   // Per-axis limits (size = curve dimension, or empty for none): |ẋ_i| <= v, |ẍ_i| <= a,
   // |x⃛_i| <= j.
   Eigen::VectorXd axis_velocity, axis_acceleration, axis_jerk;
@@ -30,10 +30,10 @@ struct FeedrateParams {
 };
 
 struct TrajectorySample {
-  double t = 0.0;  // s
-  double u = 0.0;  // curve parameter
-  double s = 0.0;  // arc length travelled
-  double feed = 0.0;  // commanded path speed V
+  double t = 0.0;                                          // s
+  double u = 0.0;                                          // curve parameter
+  double s = 0.0;                                          // arc length travelled
+  double feed = 0.0;                                       // commanded path speed V
   Eigen::VectorXd position, velocity, acceleration, jerk;  // per axis
 };
 
@@ -50,8 +50,7 @@ struct FeedProfile {
 
   // State at time t (clamped to [0, duration]); `cursor` is a segment hint that makes
   // sequential evaluation O(1). Allocation-free.
-  void evaluate(double t, std::size_t& cursor, double& s, double& v, double& a,
-                double& j) const;
+  void evaluate(double t, std::size_t& cursor, double& s, double& v, double& a, double& j) const;
 };
 
 enum class TrajectoryStatus { Success, Infeasible };
@@ -63,9 +62,9 @@ struct TrajectoryResult {
   double duration = 0.0;                  // s
   double path_length = 0.0;               // arc length
   Eigen::VectorXd max_velocity, max_acceleration, max_jerk;  // per axis, over the samples
-  double max_chord_error = 0.0;           // between consecutive samples
-  double max_feed_fluctuation = 0.0;      // max |ΔS / (V T) - 1| over the cruise samples
-  int corners = 0;                        // curvature peaks that lowered the feed
+  double max_chord_error = 0.0;                              // between consecutive samples
+  double max_feed_fluctuation = 0.0;  // max |ΔS / (V T) - 1| over the cruise samples
+  int corners = 0;                    // curvature peaks that lowered the feed
   double planning_time_us = 0.0;
   // The feed profile the samples follow: NurbsInterpolator(curve, profile, T) replays them
   // online, one allocation-free step() per period.
@@ -92,7 +91,7 @@ class NurbsInterpolator {
   // Writes sample k and prepares k + 1; returns false (and leaves `out` alone) when the last
   // sample (at the curve end, at rest) has already been produced.
   bool step(TrajectorySample& out);
-  long num_samples() const { return num_samples_; }  // N + 1
+  long num_samples() const { return num_samples_; }             // N + 1
   int newton_iterations() const { return newton_iterations_; }  // total, since reset()
 
  private:

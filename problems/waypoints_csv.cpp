@@ -47,9 +47,10 @@ WaypointTable parse_waypoints_csv(const std::string& text, const std::string& so
         char* end = nullptr;
         std::strtod(cells[c].c_str(), &end);
         if (cells[c].empty() || (end != cells[c].c_str() && *end == '\0'))
-          throw Error(where + ": the first row must name the axes (column " + std::to_string(c + 1) +
-                      " is '" + cells[c] + "')");
-        if (!seen.insert(cells[c]).second) throw Error(where + ": axis '" + cells[c] + "' named twice");
+          throw Error(where + ": the first row must name the axes (column " +
+                      std::to_string(c + 1) + " is '" + cells[c] + "')");
+        if (!seen.insert(cells[c]).second)
+          throw Error(where + ": axis '" + cells[c] + "' named twice");
       }
       table.axis_names = cells;
       have_header = true;
@@ -64,19 +65,24 @@ WaypointTable parse_waypoints_csv(const std::string& text, const std::string& so
       char* end = nullptr;
       const double v = std::strtod(cells[c].c_str(), &end);
       if (cells[c].empty() || end == cells[c].c_str() || *end != '\0' || errno == ERANGE)
-        throw Error(where + ": column '" + table.axis_names[c] + "': '" + cells[c] + "' is not a number");
-      if (!std::isfinite(v)) throw Error(where + ": column '" + table.axis_names[c] + "' is not finite");
+        throw Error(where + ": column '" + table.axis_names[c] + "': '" + cells[c] +
+                    "' is not a number");
+      if (!std::isfinite(v))
+        throw Error(where + ": column '" + table.axis_names[c] + "' is not finite");
       values[c] = v;
     }
     if (!rows.empty() && values == rows.back())
-      throw Error(where + ": waypoint repeats the previous one (line " + std::to_string(table.lines.back()) + ")");
+      throw Error(where + ": waypoint repeats the previous one (line " +
+                  std::to_string(table.lines.back()) + ")");
     rows.push_back(values);
     table.lines.push_back(line_number);
   }
-  if (!have_header) throw Error(source + ": empty waypoint file (expected a header row of axis names)");
+  if (!have_header)
+    throw Error(source + ": empty waypoint file (expected a header row of axis names)");
   if (rows.size() < 2)
     throw Error(source + ": needs at least 2 waypoints, found " + std::to_string(rows.size()));
-  table.points.resize(static_cast<Eigen::Index>(table.axis_names.size()), static_cast<Eigen::Index>(rows.size()));
+  table.points.resize(static_cast<Eigen::Index>(table.axis_names.size()),
+                      static_cast<Eigen::Index>(rows.size()));
   for (size_t r = 0; r < rows.size(); ++r)
     for (size_t c = 0; c < rows[r].size(); ++c) table.points(c, r) = rows[r][c];
   return table;

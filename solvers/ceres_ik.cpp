@@ -92,12 +92,12 @@ using Clock = std::chrono::steady_clock;
 // best-effort refinement (see the file comment).
 constexpr double kSearchRelativeWeight = 1.0;
 constexpr double kRelativeWeight = 100.0;
-constexpr double kRefinementShare = 0.1;  // of the budget, reserved for that refinement
+constexpr double kRefinementShare = 0.1;    // of the budget, reserved for that refinement
 constexpr double kClearanceWeight = 100.0;  // clearance penalty weight (1/m)
 constexpr double kClearanceMargin = 1e-5;   // m: the penalty starts this far above d_min
 constexpr double kInitialTrustRegion = 10.0;
-constexpr double kPostureWeightCap = 0.1;    // times sqrt(tolerance)
-constexpr double kPullPostureWeight = 0.1;   // posture weight of the polish's pull
+constexpr double kPostureWeightCap = 0.1;   // times sqrt(tolerance)
+constexpr double kPullPostureWeight = 0.1;  // posture weight of the polish's pull
 // Stagnation: an attempt is abandoned when its cost has not halved within kStagnationWindow
 // iterations, or when kLowRhoCount consecutive iterations had a step quality (actual / model
 // cost decrease) below kLowRho. Converging LM steps have a quality near 1 and cut the cost by
@@ -223,7 +223,8 @@ class AttemptCallback final : public ceres::IterationCallback {
     if (mode_ != Mode::Search) {
       // Stop once a successful step no longer lowers the cost noticeably, or after a few
       // rejected steps in a row.
-      if (s.step_is_successful && s.cost_change <= 1e-10 * s.cost) return ceres::SOLVER_TERMINATE_SUCCESSFULLY;
+      if (s.step_is_successful && s.cost_change <= 1e-10 * s.cost)
+        return ceres::SOLVER_TERMINATE_SUCCESSFULLY;
       low_rho_ = s.step_is_successful ? 0 : low_rho_ + 1;
       if (low_rho_ >= 5) return ceres::SOLVER_TERMINATE_SUCCESSFULLY;
       return ceres::SOLVER_CONTINUE;
@@ -246,7 +247,7 @@ class AttemptCallback final : public ceres::IterationCallback {
   bool called = false, converged = false, timed_out = false, stagnated = false;
   int iterations = 0;
   double cost = std::numeric_limits<double>::infinity();  // at latest
-  Eigen::VectorXd latest;                                  // the current iterate
+  Eigen::VectorXd latest;                                 // the current iterate
 
  private:
   IkEvaluator& eval_;
@@ -264,7 +265,8 @@ std::string format_errors(const IkErrors& e) {
   if (e.relative_position > 0 || e.relative_orientation > 0)
     out << ", relative-pose error " << e.relative_position << " m / " << e.relative_orientation
         << " rad";
-  if (std::isfinite(e.min_clearance_margin)) out << ", clearance margin " << e.min_clearance_margin << " m";
+  if (std::isfinite(e.min_clearance_margin))
+    out << ", clearance margin " << e.min_clearance_margin << " m";
   if (!e.within_limits) out << ", outside the joint limits";
   return out.str();
 }
@@ -301,8 +303,8 @@ class CeresIk final : public IkSolver {
       ceres_problem_.SetManifold(x_.data(), new ceres::SubsetManifold(n, fixed));
 
     if (problem_.posture && problem_.posture->weight > 0) {
-      const double cap = kPostureWeightCap *
-                         std::sqrt(std::min(problem_.position_tolerance, problem_.orientation_tolerance));
+      const double cap = kPostureWeightCap * std::sqrt(std::min(problem_.position_tolerance,
+                                                                problem_.orientation_tolerance));
       search_posture_scale_ = std::min(1.0, cap / problem_.posture->weight);
       pull_posture_scale_ = kPullPostureWeight / problem_.posture->weight;
       cost_.set_posture_scale(search_posture_scale_);
@@ -341,7 +343,8 @@ class CeresIk final : public IkSolver {
 
   void set_target(int index, const Eigen::Isometry3d& pose) override {
     if (index < 0 || index >= static_cast<int>(problem_.targets.size()))
-      throw Error("ceres IK: target index " + std::to_string(index) + " is out of range (the problem has " +
+      throw Error("ceres IK: target index " + std::to_string(index) +
+                  " is out of range (the problem has " +
                   plural(static_cast<int>(problem_.targets.size()), "target") + ")");
     const Eigen::Isometry3d old = problem_.targets[index].pose;
     problem_.targets[index].pose = pose;
@@ -387,7 +390,9 @@ class CeresIk final : public IkSolver {
     if (callback_.called) x_ = callback_.latest;  // Ceres restores the start after an abort
   }
 
-  void random_start(const Eigen::VectorXd& seed) { ik_detail::random_start(problem_, seed, rng_, start_); }
+  void random_start(const Eigen::VectorXd& seed) {
+    ik_detail::random_start(problem_, seed, rng_, start_);
+  }
 
   bool converged_at_x() { return callback_.converged || evaluator_.errors(x_).converged(problem_); }
 
@@ -465,7 +470,8 @@ IkResult CeresIk::solve(const Eigen::VectorXd& seed_in, const IkOptions& options
       }
       timed_out = callback_.timed_out;
       const Eigen::VectorXd& preferred = problem_.posture->preferred;
-      if (!(converged_at_x() && (x_ - preferred).squaredNorm() < (solution_candidate_ - preferred).squaredNorm()))
+      if (!(converged_at_x() &&
+            (x_ - preferred).squaredNorm() < (solution_candidate_ - preferred).squaredNorm()))
         x_ = solution_candidate_;
     }
     if (converged) {

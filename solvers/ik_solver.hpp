@@ -26,19 +26,19 @@ enum class IkSearch {
 };
 
 struct IkOptions {
-  double timeout_s = 0.005;   // wall-clock budget for the whole solve, restarts included
-  int max_attempts = 0;       // 0: unlimited within the budget; attempt 1 starts from the seed
-  int max_iterations = 100;   // per attempt
+  double timeout_s = 0.005;  // wall-clock budget for the whole solve, restarts included
+  int max_attempts = 0;      // 0: unlimited within the budget; attempt 1 starts from the seed
+  int max_iterations = 100;  // per attempt
   IkSearch search = IkSearch::Speed;
   std::uint64_t rng_seed = 1;  // restart sampling (reproducible)
 };
 
 struct IkResult {
   IkStatus status = IkStatus::NotConverged;
-  Eigen::VectorXd q;     // solution (closest to the seed among those found), or best effort
-  IkErrors errors;       // of q
-  int iterations = 0;    // summed over attempts
-  int restarts = 0;      // attempts after the first
+  Eigen::VectorXd q;   // solution (closest to the seed among those found), or best effort
+  IkErrors errors;     // of q
+  int iterations = 0;  // summed over attempts
+  int restarts = 0;    // attempts after the first
   int solutions_found = 0;
   double time_us = 0.0;
   std::string message;

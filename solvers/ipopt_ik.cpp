@@ -73,13 +73,13 @@
 // the kinematics: with Debian's MUMPS 5.5 every factorisation or solve call costs ~40-60 us
 // whatever the size (DMUMPS_COMPUTE_MEMORY_SAVE runs on every call), and Ipopt 3.11 times
 // every internal task with getrusage() and has no option to turn that off (3.14 has
-// timing_statistics=no); we do not interpose on Ipopt's symbols to avoid it. The options below keep the number of
-// MUMPS calls per iteration near two; an iteration still costs ~0.25 ms (vs ~2 us for an
-// evaluation of residuals and Jacobians).
+// timing_statistics=no); we do not interpose on Ipopt's symbols to avoid it. The options below keep
+// the number of MUMPS calls per iteration near two; an iteration still costs ~0.25 ms (vs ~2 us for
+// an evaluation of residuals and Jacobians).
 //
 // Measured: see `trajcal ik-bench` figures in the README (TRAC-IK protocol, 5 ms budget);
-// Ipopt solves roughly a third to a half of the samples in 5 ms and >90 % given 50-100 ms. The Ceres
-// backend is the fast one; this one is for hard constraints (relative pose, clearances).
+// Ipopt solves roughly a third to a half of the samples in 5 ms and >90 % given 50-100 ms. The
+// Ceres backend is the fast one; this one is for hard constraints (relative pose, clearances).
 //
 // Nothing is printed: the application has no console journal, print_level 0, sb yes, no
 // output file, and no options file is read. A solver is not thread-safe: one per thread.

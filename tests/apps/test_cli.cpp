@@ -336,8 +336,8 @@ TEST(CliIkBench, SmallRunPrintsEverySolverAsJson) {
 TEST(CliTraj, CartesianWaypointsToCsvAndJsonSummary) {
   const fs::path wp = write("wp.csv", "x,y,z\n0,0,0\n0.1,0,0\n0.1,0.1,0\n0.2,0.1,0.05\n");
   const fs::path out = scratch_dir() / "traj.csv";
-  const Result r = run("traj --space cartesian --json --vmax 0.1 --amax 0.5 --jmax 5 --waypoints " + wp.string() +
-                       " --out " + out.string());
+  const Result r = run("traj --space cartesian --json --vmax 0.1 --amax 0.5 --jmax 5 --waypoints " +
+                       wp.string() + " --out " + out.string());
   ASSERT_EQ(r.code, 0) << r.err;
   const auto j = nlohmann::json::parse(r.out);
   EXPECT_GT(j["samples"].get<int>(), 100);
@@ -367,22 +367,29 @@ TEST(CliTraj, JointWaypointsUseTheRobot) {
   const fs::path wp = write("wj.csv",
                             "joint1,joint2,joint3,joint4,joint5,joint6,joint7\n0,0,0,0,0,0,0\n"
                             "0.5,0.2,0,0.3,0,0,0\n1,0,0.2,0,0,0.1,0\n");
-  const Result r = run("traj --robot seed-arm --amax 2 --jmax 20 --waypoints " + wp.string() + " --out " +
-                       (scratch_dir() / "tj.csv").string());
+  const Result r = run("traj --robot seed-arm --amax 2 --jmax 20 --waypoints " + wp.string() +
+                       " --out " + (scratch_dir() / "tj.csv").string());
   ASSERT_EQ(r.code, 0) << r.err;
   EXPECT_NE(r.out.find("joint7"), std::string::npos);
 }
 
 TEST(CliTraj, BadWaypointFiles) {
-  const std::string out = " --vmax 1 --amax 1 --jmax 1 --out " + (scratch_dir() / "bad.csv").string();
-  expect_bad_input("traj --waypoints " + write("ragged.csv", "x,y\n0,0\n1\n").string() + out, "ragged.csv:3");
-  expect_bad_input("traj --waypoints " + write("nan.csv", "x,y\n0,0\n1,nan\n").string() + out, "not finite");
-  expect_bad_input("traj --waypoints " + write("one.csv", "x,y\n0,0\n").string() + out, "at least 2 waypoints");
-  expect_bad_input("traj --waypoints " + write("rep.csv", "x,y\n0,0\n0,0\n").string() + out, "repeats");
-  expect_bad_input("traj --robot seed-arm --waypoints " + write("dim.csv", "x,y\n0,0\n1,1\n").string() + out,
-                   "has 7 joints");
-  expect_bad_input("traj --space cartesian --waypoints " + write("c2.csv", "x,y\n0,0\n1,1\n").string() + out,
-                   "3 axes");
+  const std::string out =
+      " --vmax 1 --amax 1 --jmax 1 --out " + (scratch_dir() / "bad.csv").string();
+  expect_bad_input("traj --waypoints " + write("ragged.csv", "x,y\n0,0\n1\n").string() + out,
+                   "ragged.csv:3");
+  expect_bad_input("traj --waypoints " + write("nan.csv", "x,y\n0,0\n1,nan\n").string() + out,
+                   "not finite");
+  expect_bad_input("traj --waypoints " + write("one.csv", "x,y\n0,0\n").string() + out,
+                   "at least 2 waypoints");
+  expect_bad_input("traj --waypoints " + write("rep.csv", "x,y\n0,0\n0,0\n").string() + out,
+                   "repeats");
+  expect_bad_input(
+      "traj --robot seed-arm --waypoints " + write("dim.csv", "x,y\n0,0\n1,1\n").string() + out,
+      "has 7 joints");
+  expect_bad_input(
+      "traj --space cartesian --waypoints " + write("c2.csv", "x,y\n0,0\n1,1\n").string() + out,
+      "3 axes");
   expect_bad_input("traj --waypoints " + write("ok.csv", "x,y\n0,0\n1,1\n").string() + " --out " +
                        (scratch_dir() / "bad.csv").string(),
                    "jerk limits");
@@ -391,10 +398,12 @@ TEST(CliTraj, BadWaypointFiles) {
 
 TEST(CliTraj, CartesianPathThroughIkOnTheSeedArm) {
   // Starts at FK of the seed configuration; every 1 ms sample is solved by IK.
-  const fs::path wp = write("wc.csv", "x,y,z\n0.00048,-0.12732,1.08462\n0.03,-0.12,1.08\n0.05,-0.10,1.07\n");
-  const Result r = run("traj --robot seed-arm --space cartesian --json --seed \"0.2 0.5 0.1 0.9 0.1 0.6 0\" "
-                       "--vmax 0.05 --amax 0.5 --jmax 5 --waypoints " + wp.string() + " --out " +
-                       (scratch_dir() / "tc.csv").string());
+  const fs::path wp =
+      write("wc.csv", "x,y,z\n0.00048,-0.12732,1.08462\n0.03,-0.12,1.08\n0.05,-0.10,1.07\n");
+  const Result r =
+      run("traj --robot seed-arm --space cartesian --json --seed \"0.2 0.5 0.1 0.9 0.1 0.6 0\" "
+          "--vmax 0.05 --amax 0.5 --jmax 5 --waypoints " +
+          wp.string() + " --out " + (scratch_dir() / "tc.csv").string());
   ASSERT_EQ(r.code, 0) << r.err << r.out;
   const auto j = nlohmann::json::parse(r.out);
   EXPECT_TRUE(j["ik"]["success"].get<bool>());

@@ -68,7 +68,9 @@ int posix_memalign(void** out, size_t alignment, size_t size) {
   *out = p;
   return 0;
 }
-void free(void* p) { __libc_free(p); }
+void free(void* p) {
+  __libc_free(p);
+}
 }
 #endif
 
@@ -81,7 +83,9 @@ using trajcal::TrajectoryStatus;
 
 constexpr double kRel = 1e-6;
 
-NurbsCurve fit(const Eigen::MatrixXd& waypoints) { return trajcal::fit_nurbs(waypoints).curve; }
+NurbsCurve fit(const Eigen::MatrixXd& waypoints) {
+  return trajcal::fit_nurbs(waypoints).curve;
+}
 
 // Everything the contract promises for every plan.
 void check_trajectory(const NurbsCurve& curve, const FeedrateParams& P, const TrajectoryResult& r) {
@@ -286,7 +290,7 @@ TEST(Feedrate, ChordBoundOnCircle) {
   EXPECT_GT(vmax, 0.99 * bound);
   EXPECT_LE(r.max_chord_error, delta);
   EXPECT_GT(r.max_chord_error, 0.95 * delta);  // the bound is tight
-  EXPECT_EQ(r.corners, 0);                      // constant curvature: no corner
+  EXPECT_EQ(r.corners, 0);                     // constant curvature: no corner
 }
 
 TEST(Feedrate, VelocityAndAccelerationMatchFiniteDifferences) {
@@ -327,20 +331,15 @@ TEST(Feedrate, InvalidParameters) {
   expect_error(with([](FeedrateParams& P) { P.max_feed = -1; }), "max_feed");
   expect_error(with([](FeedrateParams& P) { P.max_path_acceleration = 0; }),
                "max_path_acceleration");
-  expect_error(with([](FeedrateParams& P) { P.max_path_jerk = std::nan(""); }),
-               "max_path_jerk");
+  expect_error(with([](FeedrateParams& P) { P.max_path_jerk = std::nan(""); }), "max_path_jerk");
   expect_error(with([](FeedrateParams& P) { P.chord_tolerance = 0; }), "chord_tolerance");
   expect_error(with([](FeedrateParams& P) { P.feed_fluctuation_tolerance = -1; }),
                "feed_fluctuation_tolerance");
   expect_error(with([](FeedrateParams& P) { P.axis_velocity = Eigen::VectorXd::Ones(2); }),
                "axis_velocity has size 2");
-  expect_error(with([](FeedrateParams& P) {
-                 P.axis_acceleration = Eigen::Vector3d(1, 0, 1);
-               }),
+  expect_error(with([](FeedrateParams& P) { P.axis_acceleration = Eigen::Vector3d(1, 0, 1); }),
                "axis_acceleration[1]");
-  expect_error(with([](FeedrateParams& P) {
-                 P.axis_jerk = Eigen::Vector3d(1, 1, std::nan(""));
-               }),
+  expect_error(with([](FeedrateParams& P) { P.axis_jerk = Eigen::Vector3d(1, 1, std::nan("")); }),
                "axis_jerk[2]");
   expect_error([] { plan_trajectory(NurbsCurve(), FeedrateParams()); }, "curve");
 }

@@ -18,7 +18,8 @@ std::string error_of(const std::string& text) {
 }  // namespace
 
 TEST(WaypointsCsv, ParsesHeaderAndRows) {
-  const WaypointTable t = parse_waypoints_csv("# comment\nx, y ,z\n0,0,0\n\n1,2,3.5\n-1e-3,4,5\n", "w.csv");
+  const WaypointTable t =
+      parse_waypoints_csv("# comment\nx, y ,z\n0,0,0\n\n1,2,3.5\n-1e-3,4,5\n", "w.csv");
   ASSERT_EQ(t.axis_names, (std::vector<std::string>{"x", "y", "z"}));
   ASSERT_EQ(t.points.cols(), 3);
   EXPECT_DOUBLE_EQ(t.points(2, 1), 3.5);
@@ -27,9 +28,12 @@ TEST(WaypointsCsv, ParsesHeaderAndRows) {
 }
 
 TEST(WaypointsCsv, ErrorsNameLineAndColumn) {
-  EXPECT_NE(error_of("x,y\n0,0\n1\n").find("w.csv:3: row has 1 values, the header has 2"), std::string::npos);
-  EXPECT_NE(error_of("x,y\n0,0\n1,abc\n").find("w.csv:3: column 'y': 'abc' is not a number"), std::string::npos);
-  EXPECT_NE(error_of("x,y\n0,0\n1,nan\n").find("w.csv:3: column 'y' is not finite"), std::string::npos);
+  EXPECT_NE(error_of("x,y\n0,0\n1\n").find("w.csv:3: row has 1 values, the header has 2"),
+            std::string::npos);
+  EXPECT_NE(error_of("x,y\n0,0\n1,abc\n").find("w.csv:3: column 'y': 'abc' is not a number"),
+            std::string::npos);
+  EXPECT_NE(error_of("x,y\n0,0\n1,nan\n").find("w.csv:3: column 'y' is not finite"),
+            std::string::npos);
   EXPECT_NE(error_of("x,y\n0,0\n").find("needs at least 2 waypoints, found 1"), std::string::npos);
   EXPECT_NE(error_of("x,y\n0,0\n0,0\n").find("w.csv:3: waypoint repeats the previous one (line 2)"),
             std::string::npos);

@@ -28,7 +28,8 @@ constexpr double kTol = 1e-5;
 Eigen::VectorXd midpoint(const IkProblem& p) {
   Eigen::VectorXd q(p.num_variables());
   for (int i = 0; i < q.size(); ++i)
-    q[i] = std::isfinite(p.lower[i]) && std::isfinite(p.upper[i]) ? 0.5 * (p.lower[i] + p.upper[i]) : 0.0;
+    q[i] = std::isfinite(p.lower[i]) && std::isfinite(p.upper[i]) ? 0.5 * (p.lower[i] + p.upper[i])
+                                                                  : 0.0;
   return q;
 }
 
@@ -72,14 +73,17 @@ class SingleArm : public ::testing::Test {
   static Chain seed_arm() { return seed_arm_->resolve_chain("arm"); }
 
   // Random reachable targets (FK of random configurations), solved from the midpoint.
-  static void round_trips(const std::string& name, const Chain& chain, int samples, std::uint64_t rng_seed) {
-    IkProblem problem = IkProblem::single(name, chain, chain.tip_pose(Eigen::VectorXd::Zero(chain.dof())));
+  static void round_trips(const std::string& name, const Chain& chain, int samples,
+                          std::uint64_t rng_seed) {
+    IkProblem problem =
+        IkProblem::single(name, chain, chain.tip_pose(Eigen::VectorXd::Zero(chain.dof())));
     auto solver = make_ceres_ik(problem);
     EXPECT_STREQ(solver->name(), "ceres");
     const Eigen::VectorXd mid = midpoint(problem);
     std::mt19937_64 rng(rng_seed);
     for (int s = 0; s < samples; ++s) {
-      const Eigen::VectorXd q_true = random_configuration(chain.lower_limits(), chain.upper_limits(), rng);
+      const Eigen::VectorXd q_true =
+          random_configuration(chain.lower_limits(), chain.upper_limits(), rng);
       const Eigen::Isometry3d target = chain.tip_pose(q_true);
       solver->set_target(0, target);
       const IkResult r = solver->solve(mid, generous(s + 1));
@@ -104,7 +108,9 @@ class SingleArm : public ::testing::Test {
 Robot* SingleArm::seed_arm_ = nullptr;
 Robot* SingleArm::medarm_ = nullptr;
 
-TEST_F(SingleArm, RoundTripsSeedArm) { round_trips("arm", seed_arm(), 40, 11); }
+TEST_F(SingleArm, RoundTripsSeedArm) {
+  round_trips("arm", seed_arm(), 40, 11);
+}
 
 TEST_F(SingleArm, RoundTripsMedarmLeftArm) {
   const NamedChain* left = medarm_->find_chain("left_arm");
@@ -120,9 +126,11 @@ TEST_F(SingleArm, RandomSeedsAndSeedsOutsideTheLimits) {
   auto solver = make_ceres_ik(problem);
   std::mt19937_64 rng(3);
   for (int s = 0; s < 15; ++s) {
-    solver->set_target(0, chain.tip_pose(random_configuration(chain.lower_limits(), chain.upper_limits(), rng)));
+    solver->set_target(
+        0, chain.tip_pose(random_configuration(chain.lower_limits(), chain.upper_limits(), rng)));
     // Seeds up to 3x the limits: clamped into the bounds, never returned outside them.
-    Eigen::VectorXd seed = 3.0 * random_configuration(chain.lower_limits(), chain.upper_limits(), rng);
+    Eigen::VectorXd seed =
+        3.0 * random_configuration(chain.lower_limits(), chain.upper_limits(), rng);
     const IkResult r = solver->solve(seed, generous(s + 7));
     ASSERT_TRUE(r.success()) << "sample " << s << ": " << r.message;
     EXPECT_TRUE(within_limits(problem, r.q)) << "sample " << s;
@@ -137,11 +145,13 @@ TEST_F(SingleArm, LimitsNeverViolatedEvenWithoutConvergence) {
   std::mt19937_64 rng(5);
   int failures = 0;
   for (int s = 0; s < 40; ++s) {
-    solver->set_target(0, chain.tip_pose(random_configuration(chain.lower_limits(), chain.upper_limits(), rng)));
+    solver->set_target(
+        0, chain.tip_pose(random_configuration(chain.lower_limits(), chain.upper_limits(), rng)));
     IkOptions o = generous(s + 1);
     o.max_iterations = 3;
     o.max_attempts = 2;
-    const IkResult r = solver->solve(3.0 * random_configuration(chain.lower_limits(), chain.upper_limits(), rng), o);
+    const IkResult r = solver->solve(
+        3.0 * random_configuration(chain.lower_limits(), chain.upper_limits(), rng), o);
     EXPECT_NE(r.status, IkStatus::InvalidInput) << r.message;
     EXPECT_TRUE(within_limits(problem, r.q)) << "sample " << s;
     EXPECT_TRUE(r.errors.within_limits);
@@ -161,10 +171,12 @@ TEST_F(SingleArm, PositionOnlyTarget) {
   auto solver = make_ceres_ik(problem);
   std::mt19937_64 rng(8);
   for (int s = 0; s < 20; ++s) {
-    const Eigen::Isometry3d target = chain.tip_pose(random_configuration(chain.lower_limits(), chain.upper_limits(), rng));
+    const Eigen::Isometry3d target =
+        chain.tip_pose(random_configuration(chain.lower_limits(), chain.upper_limits(), rng));
     // Any orientation: only the position counts.
     Eigen::Isometry3d wrong_rotation = target;
-    wrong_rotation.linear() = Eigen::AngleAxisd(2.0, Eigen::Vector3d(1, 2, 3).normalized()).toRotationMatrix();
+    wrong_rotation.linear() =
+        Eigen::AngleAxisd(2.0, Eigen::Vector3d(1, 2, 3).normalized()).toRotationMatrix();
     solver->set_target(0, wrong_rotation);
     const IkResult r = solver->solve(midpoint(problem), generous(s + 1));
     ASSERT_TRUE(r.success()) << r.message;
@@ -184,9 +196,11 @@ TEST_F(SingleArm, PostureObjectivePullsTowardThePreferredConfiguration) {
   int closer = 0;
   const int samples = 10;
   for (int s = 0; s < samples; ++s) {
-    const Eigen::VectorXd preferred = random_configuration(0.6 * chain.lower_limits(), 0.6 * chain.upper_limits(), rng);
+    const Eigen::VectorXd preferred =
+        random_configuration(0.6 * chain.lower_limits(), 0.6 * chain.upper_limits(), rng);
     Eigen::VectorXd q_target = preferred;
-    for (int i = 0; i < 7; ++i) q_target[i] += std::uniform_real_distribution<double>(-0.3, 0.3)(rng);
+    for (int i = 0; i < 7; ++i)
+      q_target[i] += std::uniform_real_distribution<double>(-0.3, 0.3)(rng);
     plain.targets[0].pose = chain.tip_pose(q_target);
     IkProblem with_posture = plain;
     with_posture.posture = IkPosture{preferred, 1e-2};
@@ -203,9 +217,9 @@ TEST_F(SingleArm, PostureObjectivePullsTowardThePreferredConfiguration) {
     sum_posture += db;
     closer += db < da;
   }
-  EXPECT_LT(sum_posture, 0.5 * sum_plain) << "mean distance to the preferred configuration: "
-                                           << sum_posture / samples << " with posture, "
-                                           << sum_plain / samples << " without";
+  EXPECT_LT(sum_posture, 0.5 * sum_plain)
+      << "mean distance to the preferred configuration: " << sum_posture / samples
+      << " with posture, " << sum_plain / samples << " without";
   EXPECT_GE(closer, samples - 1);
 }
 
@@ -254,8 +268,10 @@ TEST_F(SingleArm, DistanceSearchIsAtLeastAsCloseAsSpeed) {
   std::mt19937_64 rng(13);
   int more_solutions = 0;
   for (int s = 0; s < 5; ++s) {
-    solver->set_target(0, chain.tip_pose(random_configuration(chain.lower_limits(), chain.upper_limits(), rng)));
-    const Eigen::VectorXd seed = random_configuration(chain.lower_limits(), chain.upper_limits(), rng);
+    solver->set_target(
+        0, chain.tip_pose(random_configuration(chain.lower_limits(), chain.upper_limits(), rng)));
+    const Eigen::VectorXd seed =
+        random_configuration(chain.lower_limits(), chain.upper_limits(), rng);
     IkOptions o;
     o.timeout_s = 0.01;
     o.rng_seed = 100 + s;
@@ -283,8 +299,10 @@ TEST_F(SingleArm, ReuseAcrossSolvesAndOwnCopyOfTheProblem) {
     IkProblem temporary = IkProblem::single("arm", chain, chain.tip_pose(q_true));
     solver = make_ceres_ik(temporary);
     temporary.targets[0].pose.translation().x() += 5.0;  // must not reach the solver
-  }  // the caller's problem is gone
-  EXPECT_LE((solver->problem().targets[0].pose.translation() - chain.tip_pose(q_true).translation()).norm(), 0.0);
+  }                                                      // the caller's problem is gone
+  EXPECT_LE((solver->problem().targets[0].pose.translation() - chain.tip_pose(q_true).translation())
+                .norm(),
+            0.0);
   const IkResult first = solver->solve(Eigen::VectorXd::Zero(7), generous());
   ASSERT_TRUE(first.success()) << first.message;
   // Same inputs, same answer: nothing of the previous solve leaks into the next one.
@@ -297,7 +315,10 @@ TEST_F(SingleArm, ReuseAcrossSolvesAndOwnCopyOfTheProblem) {
   moved->set_target(0, chain.tip_pose(Eigen::VectorXd::Constant(7, -0.2)));
   const IkResult other = moved->solve(Eigen::VectorXd::Zero(7), generous());
   ASSERT_TRUE(other.success()) << other.message;
-  EXPECT_LE((chain.tip_pose(other.q).translation() - chain.tip_pose(Eigen::VectorXd::Constant(7, -0.2)).translation()).norm(), kTol);
+  EXPECT_LE((chain.tip_pose(other.q).translation() -
+             chain.tip_pose(Eigen::VectorXd::Constant(7, -0.2)).translation())
+                .norm(),
+            kTol);
 }
 
 TEST_F(SingleArm, UnboundedAndFixedJoints) {
@@ -306,7 +327,7 @@ TEST_F(SingleArm, UnboundedAndFixedJoints) {
   const double inf = std::numeric_limits<double>::infinity();
   problem.lower[0] = -inf;  // continuous base joint
   problem.upper[0] = inf;
-  problem.upper[6] = inf;  // half-bounded
+  problem.upper[6] = inf;                      // half-bounded
   problem.lower[2] = problem.upper[2] = 0.25;  // joint 3 locked
   Eigen::VectorXd q_true = Eigen::VectorXd::Constant(7, -0.5);
   q_true[0] = 4.0;  // beyond the original +-170 deg
@@ -323,7 +344,8 @@ TEST_F(SingleArm, UnboundedAndFixedJoints) {
 
 TEST_F(SingleArm, InvalidSeedsAreRejectedWithAMessage) {
   const Chain chain = seed_arm();
-  auto solver = make_ceres_ik(IkProblem::single("arm", chain, chain.tip_pose(Eigen::VectorXd::Zero(7))));
+  auto solver =
+      make_ceres_ik(IkProblem::single("arm", chain, chain.tip_pose(Eigen::VectorXd::Zero(7))));
   IkResult r;
   ASSERT_NO_THROW(r = solver->solve(Eigen::VectorXd::Zero(6), IkOptions{}));
   EXPECT_EQ(r.status, IkStatus::InvalidInput);
@@ -388,13 +410,15 @@ TEST_F(SingleArm, InvalidProblemsThrowClearErrors) {
   }
 
   // set_target validates too and leaves the solver unchanged on error.
-  auto solver = make_ceres_ik(IkProblem::single("arm", chain, chain.tip_pose(Eigen::VectorXd::Zero(7))));
+  auto solver =
+      make_ceres_ik(IkProblem::single("arm", chain, chain.tip_pose(Eigen::VectorXd::Zero(7))));
   const Eigen::Isometry3d before = solver->problem().targets[0].pose;
   EXPECT_THROW(solver->set_target(0, scaled), Error);
   EXPECT_TRUE(solver->problem().targets[0].pose.matrix() == before.matrix());
   EXPECT_THROW(solver->set_target(1, before), Error);
   EXPECT_THROW(solver->set_target(-1, before), Error);
-  EXPECT_THROW(solver->set_relative(Eigen::Isometry3d::Identity()), Error) << "no relative-pose constraint";
+  EXPECT_THROW(solver->set_relative(Eigen::Isometry3d::Identity()), Error)
+      << "no relative-pose constraint";
   EXPECT_TRUE(solver->solve(Eigen::VectorXd::Zero(7), generous()).success());
 }
 
@@ -403,11 +427,17 @@ TEST_F(SingleArm, InvalidProblemsThrowClearErrors) {
 class ElbowAbovePlane : public IkClearance {
  public:
   ElbowAbovePlane(const Chain& elbow_chain, int num_variables, double plane_z, double min_distance)
-      : chain_(elbow_chain), data_(chain_), J_(6, chain_.dof()), q_(chain_.dof()), n_(num_variables),
-        plane_z_(plane_z), min_distance_(min_distance) {}
+      : chain_(elbow_chain),
+        data_(chain_),
+        J_(6, chain_.dof()),
+        q_(chain_.dof()),
+        n_(num_variables),
+        plane_z_(plane_z),
+        min_distance_(min_distance) {}
   int num_constraints() const override { return 1; }
   double min_distance() const override { return min_distance_; }
-  void evaluate(const Eigen::Ref<const Eigen::VectorXd>& q, double* distances, double* jacobian) const override {
+  void evaluate(const Eigen::Ref<const Eigen::VectorXd>& q, double* distances,
+                double* jacobian) const override {
     q_ = q.head(chain_.dof());  // the elbow chain's joints are the first variables
     const Eigen::Isometry3d T = chain_.jacobian(data_, q_, J_);
     distances[0] = T.translation().z() - plane_z_;
@@ -415,7 +445,9 @@ class ElbowAbovePlane : public IkClearance {
       for (int j = 0; j < n_; ++j) jacobian[j] = j < chain_.dof() ? J_(2, j) : 0.0;
     }
   }
-  double height(const Eigen::VectorXd& q) const { return chain_.tip_pose(q.head(chain_.dof())).translation().z(); }
+  double height(const Eigen::VectorXd& q) const {
+    return chain_.tip_pose(q.head(chain_.dof())).translation().z();
+  }
 
  private:
   Chain chain_;
@@ -435,7 +467,8 @@ TEST_F(SingleArm, ClearancePenaltyIsRespected) {
   std::mt19937_64 rng(17);
   int tested = 0;
   for (int s = 0; s < 200 && tested < 5; ++s) {
-    const Eigen::VectorXd q_true = random_configuration(chain.lower_limits(), chain.upper_limits(), rng);
+    const Eigen::VectorXd q_true =
+        random_configuration(chain.lower_limits(), chain.upper_limits(), rng);
     plain_solver->set_target(0, chain.tip_pose(q_true));
     const IkResult free = plain_solver->solve(midpoint(plain), generous(s + 1));
     ASSERT_TRUE(free.success()) << free.message;
@@ -500,16 +533,18 @@ TEST_F(DualArmIk, HeldObjectSolutionsMeetTheRelativePose) {
   const DualArm& dual = *medarm_->dual_arm;
   const Model& model = *medarm_->model;
   // Targets and grasp are replaced per task below.
-  const IkProblem problem = IkProblem::held_object(dual, model.q_names(), Eigen::Isometry3d::Identity(),
-                                                   Eigen::Isometry3d::Identity(), Eigen::Isometry3d::Identity());
+  const IkProblem problem =
+      IkProblem::held_object(dual, model.q_names(), Eigen::Isometry3d::Identity(),
+                             Eigen::Isometry3d::Identity(), Eigen::Isometry3d::Identity());
   auto solver = make_ceres_ik(problem);
   const IkProblem& p = solver->problem();
 
   // The shared torso joint is one variable, used by both chains.
   ASSERT_EQ(p.num_variables(), 15);
   ASSERT_EQ(std::count(p.variable_names.begin(), p.variable_names.end(), "torso_yaw"), 1);
-  const int torso = static_cast<int>(std::find(p.variable_names.begin(), p.variable_names.end(), "torso_yaw") -
-                                     p.variable_names.begin());
+  const int torso =
+      static_cast<int>(std::find(p.variable_names.begin(), p.variable_names.end(), "torso_yaw") -
+                       p.variable_names.begin());
   ASSERT_EQ(p.chains.size(), 2u);
   EXPECT_EQ(std::count(p.chains[0].variable.begin(), p.chains[0].variable.end(), torso), 1);
   EXPECT_EQ(std::count(p.chains[1].variable.begin(), p.chains[1].variable.end(), torso), 1);
@@ -519,7 +554,8 @@ TEST_F(DualArmIk, HeldObjectSolutionsMeetTheRelativePose) {
   const Eigen::VectorXd mid = midpoint(p);
   for (int s = 0; s < 12; ++s) {
     // A reachable task: the object where random configurations put it.
-    const Eigen::VectorXd q_model = random_configuration(model.lower_limits(), model.upper_limits(), rng);
+    const Eigen::VectorXd q_model =
+        random_configuration(model.lower_limits(), model.upper_limits(), rng);
     Eigen::Isometry3d L, R;
     dual.poses(q_model, L, R);
     // Both tool poses and the grasp between them (tool_left^-1 tool_right) from that FK.
@@ -553,14 +589,16 @@ TEST_F(DualArmIk, HeldObjectFromObjectAndGrasps) {
   std::mt19937_64 rng(29);
   int solved = 0;
   for (int s = 0; s < 6; ++s) {
-    const Eigen::VectorXd q_model = random_configuration(model.lower_limits(), model.upper_limits(), rng);
+    const Eigen::VectorXd q_model =
+        random_configuration(model.lower_limits(), model.upper_limits(), rng);
     Eigen::Isometry3d L, R;
     dual.poses(q_model, L, R);
     Eigen::Isometry3d grasp_left = Eigen::Isometry3d::Identity();
     grasp_left.translation() = Eigen::Vector3d(0.0, 0.0, 0.1);
     const Eigen::Isometry3d object = L * grasp_left;
     const Eigen::Isometry3d grasp_right = R.inverse() * object;
-    auto solver = make_ceres_ik(IkProblem::held_object(dual, model.q_names(), object, grasp_left, grasp_right));
+    auto solver = make_ceres_ik(
+        IkProblem::held_object(dual, model.q_names(), object, grasp_left, grasp_right));
     const IkResult r = solver->solve(midpoint(solver->problem()), generous(s + 1));
     ASSERT_TRUE(r.success()) << "task " << s << ": " << r.message;
     EXPECT_LE(r.errors.relative_position, kTol);
@@ -586,7 +624,8 @@ TEST_F(DualArmIk, UnreachableHeldObjectKeepsTheGrasp) {
   Eigen::Isometry3d object = L * grasp_left;
   const Eigen::Isometry3d grasp_right = R.inverse() * object;
   object.translation() += Eigen::Vector3d(2.0, 0.0, 0.0);
-  auto solver = make_ceres_ik(IkProblem::held_object(dual, model.q_names(), object, grasp_left, grasp_right));
+  auto solver =
+      make_ceres_ik(IkProblem::held_object(dual, model.q_names(), object, grasp_left, grasp_right));
   IkOptions o;
   o.timeout_s = 0.1;  // the grasp-keeping refinement gets 10 % of it, even on a loaded machine
   IkResult r;

@@ -34,7 +34,8 @@ TEST(IkBackends, AgreeOnWellPosedProblems) {
     if (std::abs(q_true[4]) < 0.3) q_true[4] = 0.5;
     const Eigen::Isometry3d target = chain.tip_pose(q_true);
     Eigen::VectorXd seed = q_true;
-    for (int i = 0; i < seed.size(); ++i) seed[i] += std::uniform_real_distribution<double>(-0.05, 0.05)(rng);
+    for (int i = 0; i < seed.size(); ++i)
+      seed[i] += std::uniform_real_distribution<double>(-0.05, 0.05)(rng);
     ceres->set_target(0, target);
     ipopt->set_target(0, target);
     const IkResult a = ceres->solve(seed, options);
@@ -50,7 +51,8 @@ TEST(IkBackends, AgreeOnWellPosedProblems) {
 
 TEST(IkBackends, FactoryByName) {
   const Robot robot = load_robot("seed-arm");
-  const IkProblem p = IkProblem::single("arm", robot.resolve_chain("arm"), Eigen::Isometry3d::Identity());
+  const IkProblem p =
+      IkProblem::single("arm", robot.resolve_chain("arm"), Eigen::Isometry3d::Identity());
   EXPECT_STREQ(make_ik_solver("ceres", p)->name(), "ceres");
   EXPECT_STREQ(make_ik_solver("ipopt", p)->name(), "ipopt");
   try {
