@@ -60,3 +60,10 @@ foreach(source IN LISTS TRAJCAL_PLANNER_TESTS)
   get_filename_component(stem ${source} NAME_WE)
   trajcal_add_test(planners_${stem} ${source} LIBS trajcal::planners)
 endforeach()
+
+# Binaries that count allocations get the counting operator new / malloc replacements.
+foreach(test problems_test_no_alloc planners_test_nurbs_no_alloc planners_test_feedrate)
+  if(TARGET ${test})
+    target_sources(${test} PRIVATE ${CMAKE_CURRENT_SOURCE_DIR}/support/allocation_counter.cpp)
+  endif()
+endforeach()

@@ -5,7 +5,6 @@
 // interpolation step (malloc is counted on glibc, as in tests/problems/test_no_alloc.cpp).
 #include <gtest/gtest.h>
 
-#include <atomic>
 #include <cmath>
 #include <cstdlib>
 #include <random>
@@ -14,65 +13,7 @@
 #include "planners/feedrate.hpp"
 #include "planners/nurbs.hpp"
 #include "problems/error.hpp"
-
-#if defined(__SANITIZE_ADDRESS__)
-#define TRAJCAL_COUNT_MALLOC 0
-#elif defined(__has_feature)
-#if __has_feature(address_sanitizer)
-#define TRAJCAL_COUNT_MALLOC 0
-#endif
-#endif
-#if !defined(TRAJCAL_COUNT_MALLOC) && defined(__GLIBC__)
-#define TRAJCAL_COUNT_MALLOC 1
-#endif
-#ifndef TRAJCAL_COUNT_MALLOC
-#define TRAJCAL_COUNT_MALLOC 0
-#endif
-
-namespace {
-std::atomic<long> g_malloc_calls{0};
-}
-
-#if TRAJCAL_COUNT_MALLOC
-extern "C" {
-void* __libc_malloc(size_t);
-void* __libc_calloc(size_t, size_t);
-void* __libc_realloc(void*, size_t);
-void* __libc_memalign(size_t, size_t);
-void __libc_free(void*);
-void* malloc(size_t size) {
-  g_malloc_calls.fetch_add(1, std::memory_order_relaxed);
-  return __libc_malloc(size);
-}
-void* calloc(size_t n, size_t size) {
-  g_malloc_calls.fetch_add(1, std::memory_order_relaxed);
-  return __libc_calloc(n, size);
-}
-void* realloc(void* p, size_t size) {
-  g_malloc_calls.fetch_add(1, std::memory_order_relaxed);
-  return __libc_realloc(p, size);
-}
-void* memalign(size_t alignment, size_t size) {
-  g_malloc_calls.fetch_add(1, std::memory_order_relaxed);
-  return __libc_memalign(alignment, size);
-}
-void* aligned_alloc(size_t alignment, size_t size) {
-  g_malloc_calls.fetch_add(1, std::memory_order_relaxed);
-  return __libc_memalign(alignment, size);
-}
-int posix_memalign(void** out, size_t alignment, size_t size) {
-  g_malloc_calls.fetch_add(1, std::memory_order_relaxed);
-  if (alignment < sizeof(void*) || (alignment & (alignment - 1)) != 0) return 22;
-  void* p = __libc_memalign(alignment, size);
-  if (!p && size) return 12;
-  *out = p;
-  return 0;
-}
-void free(void* p) {
-  __libc_free(p);
-}
-}
-#endif
+#include "tests/support/allocation_counter.hpp"
 
 namespace {
 
@@ -357,7 +298,7 @@ TEST(Feedrate, InterpolatorStepIsAllocationFreeAndReplays) {
   ASSERT_EQ(ip.num_samples(), static_cast<long>(r.samples.size()));
   trajcal::TrajectorySample s;
   ASSERT_TRUE(ip.step(s));  // sizes `s`
-  const long before = g_malloc_calls.load();
+  const long before = trajcal::test::malloc_calls();
   long n = 1;
   bool same = true;
   while (ip.step(s)) {
@@ -366,16 +307,14 @@ TEST(Feedrate, InterpolatorStepIsAllocationFreeAndReplays) {
            s.velocity == ref.velocity && s.acceleration == ref.acceleration && s.jerk == ref.jerk;
     ++n;
   }
-  const long after = g_malloc_calls.load();
+  const long after = trajcal::test::malloc_calls();
   EXPECT_TRUE(same);
   EXPECT_EQ(n, ip.num_samples());
   EXPECT_EQ(s.u, c.u_max());
   EXPECT_FALSE(ip.step(s));
-#if TRAJCAL_COUNT_MALLOC
-  EXPECT_EQ(after - before, 0) << "NurbsInterpolator::step allocated";
-#else
-  (void)before, (void)after;
-#endif
+  if (trajcal::test::malloc_counting_enabled()) {
+    EXPECT_EQ(after - before, 0) << "NurbsInterpolator::step allocated";
+  }
   ip.reset();
   trajcal::TrajectorySample s0;
   ASSERT_TRUE(ip.step(s0));
