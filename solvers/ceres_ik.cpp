@@ -259,17 +259,7 @@ class AttemptCallback final : public ceres::IterationCallback {
   int low_rho_ = 0;
 };
 
-std::string format_errors(const IkErrors& e) {
-  std::ostringstream out;
-  out << "position error " << e.position << " m, orientation error " << e.orientation << " rad";
-  if (e.relative_position > 0 || e.relative_orientation > 0)
-    out << ", relative-pose error " << e.relative_position << " m / " << e.relative_orientation
-        << " rad";
-  if (std::isfinite(e.min_clearance_margin))
-    out << ", clearance margin " << e.min_clearance_margin << " m";
-  if (!e.within_limits) out << ", outside the joint limits";
-  return out.str();
-}
+using ik_detail::format_errors;
 
 std::string plural(int count, const char* word) {
   return std::to_string(count) + " " + word + (count == 1 ? "" : "s");

@@ -2,6 +2,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <sstream>
 
 namespace trajcal::ik_detail {
 
@@ -42,6 +43,18 @@ void random_start(const IkProblem& problem, const Eigen::VectorXd& seed, std::mt
     const double hi = std::isfinite(problem.upper[i]) ? problem.upper[i] : seed[i] + M_PI;
     start[i] = std::clamp(lo + (hi - lo) * unit(rng), problem.lower[i], problem.upper[i]);
   }
+}
+
+std::string format_errors(const IkErrors& e) {
+  std::ostringstream out;
+  out << "position error " << e.position << " m, orientation error " << e.orientation << " rad";
+  if (e.relative_position > 0 || e.relative_orientation > 0)
+    out << ", relative-pose error " << e.relative_position << " m / " << e.relative_orientation
+        << " rad";
+  if (std::isfinite(e.min_clearance_margin))
+    out << ", clearance margin " << e.min_clearance_margin << " m";
+  if (!e.within_limits) out << ", outside the joint limits";
+  return out.str();
 }
 
 }  // namespace trajcal::ik_detail

@@ -26,4 +26,7 @@ void clamp_to_bounds(const IkProblem& problem, Eigen::Ref<Eigen::VectorXd> x);
 void random_start(const IkProblem& problem, const Eigen::VectorXd& seed, std::mt19937_64& rng,
                   Eigen::Ref<Eigen::VectorXd> start);
 
+// "position error ... m, orientation error ... rad[, relative-pose ...][, clearance ...]".
+std::string format_errors(const IkErrors& e);
+
 }  // namespace trajcal::ik_detail

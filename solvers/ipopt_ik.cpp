@@ -152,17 +152,7 @@ inline double left_jacobian_inverse_derivative(const Eigen::Vector3d& lambda,
          c * (lambda.dot(cross(v, pw)) + lambda.dot(cross(phi, cross(v, w))));
 }
 
-std::string format_errors(const IkErrors& e) {
-  std::ostringstream out;
-  out << "position error " << e.position << " m, orientation error " << e.orientation << " rad";
-  if (e.relative_position > 0 || e.relative_orientation > 0)
-    out << ", relative-pose error " << e.relative_position << " m / " << e.relative_orientation
-        << " rad";
-  if (std::isfinite(e.min_clearance_margin))
-    out << ", clearance margin " << e.min_clearance_margin << " m";
-  if (!e.within_limits) out << ", outside the joint limits";
-  return out.str();
-}
+using ik_detail::format_errors;
 
 // Max error relative to its tolerance (<= 1 when converged, apart from limits).
 double error_score(const IkErrors& e, const IkProblem& p) {

@@ -22,51 +22,10 @@
 namespace trajcal::test {
 namespace {
 
-constexpr int kCalls = 1000;
-
-struct Counts {
-  long news, mallocs;
-};
-Counts counts() {
-  return {operator_new_calls(), malloc_calls()};
-}
-
-// Runs f once to warm up, then kCalls times, and expects no allocation in the loop.
-template <class F>
-void expect_no_allocation(const char* what, F&& f) {
-  f(0);
-  const Counts before = counts();
-  for (int i = 0; i < kCalls; ++i) f(i);
-  const Counts after = counts();
-  EXPECT_EQ(after.news - before.news, 0)
-      << what << ": operator new calls in " << kCalls << " calls";
-  EXPECT_EQ(after.mallocs - before.mallocs, 0)
-      << what << ": malloc calls in " << kCalls << " calls";
-}
-
-class NoAllocation : public ::testing::Test {
- protected:
-  void SetUp() override {
-    if (!allocation_counting_enabled())
-      GTEST_SKIP() << "allocation counting is off under AddressSanitizer";
-  }
-};
+using NoAllocation = NoAllocationTest;
 
 TEST_F(NoAllocation, CountersWork) {
-  const Counts before = counts();
-  // The barriers keep the compiler from eliding the allocation pairs (the counting
-  // replacements live in another translation unit, so new/delete pairs may be optimised out).
-  auto* p = new double[16];
-  asm volatile("" : : "g"(p) : "memory");
-  delete[] p;
-  Eigen::VectorXd v(100);
-  v.setZero();
-  asm volatile("" : : "g"(v.data()) : "memory");
-  const Counts after = counts();
-  EXPECT_GT(after.news - before.news, 0) << "operator new replacement inactive";
-  if (malloc_counting_enabled()) {
-    EXPECT_GT(after.mallocs - before.mallocs, 1) << "malloc counting inactive";
-  }
+  expect_counters_work();
 }
 
 TEST_F(NoAllocation, TreeKinematics) {
