@@ -14,6 +14,8 @@
 // PASS / MISS; timing never fails the process.
 #include <benchmark/benchmark.h>
 
+#include "benches/bench_support.hpp"
+
 #include <cstdio>
 #include <iostream>
 #include <kdl/chainfksolverpos_recursive.hpp>
@@ -290,34 +292,8 @@ void BM_BaxterDualArmFk_Kdl(benchmark::State& state) {
 }
 
 // ---------------------------------------------------------------------------------------
-// Reporter: the console output as usual, plus the per-iteration real time of every run.
 
-class CollectingReporter : public benchmark::ConsoleReporter {
- public:
-  void ReportRuns(const std::vector<Run>& runs) override {
-    for (const Run& run : runs) {
-      if (run.error_occurred) continue;
-      const double ns =
-          run.GetAdjustedRealTime() * 1e9 / benchmark::GetTimeUnitMultiplier(run.time_unit);
-      const std::string name = run.run_name.function_name;
-      if (run.run_type == Run::RT_Aggregate) {
-        if (run.aggregate_name == "median") median_[name] = ns;
-      } else if (!best_.count(name) || ns < best_[name]) {
-        best_[name] = ns;
-      }
-    }
-    ConsoleReporter::ReportRuns(runs);
-  }
-  // Median over repetitions when there were any, else the single run.
-  std::optional<double> ns(const std::string& name) const {
-    if (auto it = median_.find(name); it != median_.end()) return it->second;
-    if (auto it = best_.find(name); it != best_.end()) return it->second;
-    return std::nullopt;
-  }
-
- private:
-  std::map<std::string, double> best_, median_;
-};
+using trajcal::bench::CollectingReporter;
 
 }  // namespace
 

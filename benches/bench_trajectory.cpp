@@ -18,6 +18,8 @@
 // the planning time, both durations and their ratio; timing never fails the process.
 #include <benchmark/benchmark.h>
 
+#include "benches/bench_support.hpp"
+
 #include <algorithm>
 #include <cmath>
 #include <cstdio>
@@ -161,31 +163,7 @@ void BM_DurationVsTrapezoid(benchmark::State& state) {
   state.counters["smooth_ratio"] = f.smooth.plan.duration / f.smooth.trapezoid_duration;
 }
 
-class CollectingReporter : public benchmark::ConsoleReporter {
- public:
-  void ReportRuns(const std::vector<Run>& runs) override {
-    for (const Run& run : runs) {
-      if (run.error_occurred) continue;
-      const double ns =
-          run.GetAdjustedRealTime() * 1e9 / benchmark::GetTimeUnitMultiplier(run.time_unit);
-      const std::string name = run.run_name.function_name;
-      if (run.run_type == Run::RT_Aggregate) {
-        if (run.aggregate_name == "median") median_[name] = ns;
-      } else if (!best_.count(name) || ns < best_[name]) {
-        best_[name] = ns;
-      }
-    }
-    ConsoleReporter::ReportRuns(runs);
-  }
-  std::optional<double> ns(const std::string& name) const {
-    if (auto it = median_.find(name); it != median_.end()) return it->second;
-    if (auto it = best_.find(name); it != best_.end()) return it->second;
-    return std::nullopt;
-  }
-
- private:
-  std::map<std::string, double> best_, median_;
-};
+using trajcal::bench::CollectingReporter;
 
 }  // namespace
 

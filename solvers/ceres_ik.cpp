@@ -332,30 +332,11 @@ class CeresIk final : public IkSolver {
   const IkProblem& problem() const override { return problem_; }
 
   void set_target(int index, const Eigen::Isometry3d& pose) override {
-    if (index < 0 || index >= static_cast<int>(problem_.targets.size()))
-      throw Error("ceres IK: target index " + std::to_string(index) +
-                  " is out of range (the problem has " +
-                  plural(static_cast<int>(problem_.targets.size()), "target") + ")");
-    const Eigen::Isometry3d old = problem_.targets[index].pose;
-    problem_.targets[index].pose = pose;
-    try {
-      problem_.validate();
-    } catch (...) {
-      problem_.targets[index].pose = old;
-      throw;
-    }
+    ik_detail::replace_target(problem_, index, pose, "ceres IK");
   }
 
   void set_relative(const Eigen::Isometry3d& a_T_b) override {
-    if (!problem_.relative) throw Error("ceres IK: the problem has no relative-pose constraint");
-    const Eigen::Isometry3d old = problem_.relative->a_T_b;
-    problem_.relative->a_T_b = a_T_b;
-    try {
-      problem_.validate();
-    } catch (...) {
-      problem_.relative->a_T_b = old;
-      throw;
-    }
+    ik_detail::replace_relative(problem_, a_T_b, "ceres IK");
   }
 
   IkResult solve(const Eigen::VectorXd& seed, const IkOptions& options) override;

@@ -1,5 +1,7 @@
 #include "solvers/ik_common.hpp"
 
+#include "problems/error.hpp"
+
 #include <algorithm>
 #include <cmath>
 #include <sstream>
@@ -42,6 +44,34 @@ void random_start(const IkProblem& problem, const Eigen::VectorXd& seed, std::mt
     const double lo = std::isfinite(problem.lower[i]) ? problem.lower[i] : seed[i] - M_PI;
     const double hi = std::isfinite(problem.upper[i]) ? problem.upper[i] : seed[i] + M_PI;
     start[i] = std::clamp(lo + (hi - lo) * unit(rng), problem.lower[i], problem.upper[i]);
+  }
+}
+
+void replace_target(IkProblem& problem, int index, const Eigen::Isometry3d& pose, const char* who) {
+  if (index < 0 || index >= static_cast<int>(problem.targets.size()))
+    throw Error(std::string(who) + ": target index " + std::to_string(index) +
+                " is out of range (the problem has " + std::to_string(problem.targets.size()) +
+                " targets)");
+  const Eigen::Isometry3d old = problem.targets[index].pose;
+  problem.targets[index].pose = pose;
+  try {
+    problem.validate();
+  } catch (const Error& e) {
+    problem.targets[index].pose = old;
+    throw Error(std::string(who) + ": " + e.what());
+  }
+}
+
+void replace_relative(IkProblem& problem, const Eigen::Isometry3d& a_T_b, const char* who) {
+  if (!problem.relative)
+    throw Error(std::string(who) + ": the problem has no relative-pose constraint");
+  const Eigen::Isometry3d old = problem.relative->a_T_b;
+  problem.relative->a_T_b = a_T_b;
+  try {
+    problem.validate();
+  } catch (const Error& e) {
+    problem.relative->a_T_b = old;
+    throw Error(std::string(who) + ": " + e.what());
   }
 }
 

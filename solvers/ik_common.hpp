@@ -26,6 +26,11 @@ void clamp_to_bounds(const IkProblem& problem, Eigen::Ref<Eigen::VectorXd> x);
 void random_start(const IkProblem& problem, const Eigen::VectorXd& seed, std::mt19937_64& rng,
                   Eigen::Ref<Eigen::VectorXd> start);
 
+// Replace one target pose / the relative pose, validating the problem; on error the old value
+// is restored and trajcal::Error (prefixed with `who`) is thrown.
+void replace_target(IkProblem& problem, int index, const Eigen::Isometry3d& pose, const char* who);
+void replace_relative(IkProblem& problem, const Eigen::Isometry3d& a_T_b, const char* who);
+
 // "position error ... m, orientation error ... rad[, relative-pose ...][, clearance ...]".
 std::string format_errors(const IkErrors& e);
 

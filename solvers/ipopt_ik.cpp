@@ -706,31 +706,12 @@ class IpoptIk final : public IkSolver {
   const IkProblem& problem() const override { return problem_; }
 
   void set_target(int index, const Eigen::Isometry3d& pose) override {
-    if (index < 0 || index >= static_cast<int>(problem_.targets.size()))
-      throw Error("ipopt IK: target index " + std::to_string(index) +
-                  " out of range (the problem has " + std::to_string(problem_.targets.size()) +
-                  " targets)");
-    const Eigen::Isometry3d old = problem_.targets[index].pose;
-    problem_.targets[index].pose = pose;
-    try {
-      problem_.validate();
-    } catch (...) {
-      problem_.targets[index].pose = old;
-      throw;
-    }
+    ik_detail::replace_target(problem_, index, pose, "ipopt IK");
     nlp_->set_target_pose(index, pose);
   }
 
   void set_relative(const Eigen::Isometry3d& a_T_b) override {
-    if (!problem_.relative) throw Error("ipopt IK: the problem has no relative-pose constraint");
-    const Eigen::Isometry3d old = problem_.relative->a_T_b;
-    problem_.relative->a_T_b = a_T_b;
-    try {
-      problem_.validate();
-    } catch (...) {
-      problem_.relative->a_T_b = old;
-      throw;
-    }
+    ik_detail::replace_relative(problem_, a_T_b, "ipopt IK");
     nlp_->set_relative_pose(a_T_b);
   }
 
