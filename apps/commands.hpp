@@ -12,5 +12,8 @@ Runner register_robots(CLI::App& app);
 Runner register_ik(CLI::App& app);
 Runner register_ik_bench(CLI::App& app);
 Runner register_traj(CLI::App& app);
+Runner register_mbm(CLI::App& app);
+Runner register_plan(CLI::App& app);
+Runner register_batch(CLI::App& app);
 
 }  // namespace trajcal::cli

@@ -12,3 +12,7 @@ target_link_libraries(bench_kinematics PRIVATE trajcal::problems trajcal_test_su
 
 add_executable(bench_trajectory bench_trajectory.cpp)
 target_link_libraries(bench_trajectory PRIVATE trajcal::planners benchmark::benchmark)
+
+add_executable(bench_collision bench_collision.cpp)
+target_link_libraries(bench_collision PRIVATE trajcal_moveit_baseline trajcal_test_support
+                      benchmark::benchmark)

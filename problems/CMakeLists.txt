@@ -11,6 +11,7 @@ add_library(trajcal_problems
   ik_problem.cpp
   pose_text.cpp
   waypoints_csv.cpp
+  scene.cpp
 )
 target_include_directories(trajcal_problems PUBLIC ${PROJECT_SOURCE_DIR})
 target_compile_definitions(trajcal_problems PRIVATE

@@ -46,6 +46,7 @@ endif()
 trajcal_add_test(problems_test_fast_math problems/test_fast_math.cpp)
 trajcal_add_test(problems_test_ik_problem problems/test_ik_problem.cpp)
 trajcal_add_test(problems_test_waypoints_csv problems/test_waypoints_csv.cpp)
+trajcal_add_test(problems_test_scene problems/test_scene.cpp)
 
 # Solver backends (tests/solvers/test_*.cpp mirrors solvers/*.cpp).
 file(GLOB TRAJCAL_SOLVER_TESTS CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/solvers/test_*.cpp)
@@ -61,9 +62,32 @@ foreach(source IN LISTS TRAJCAL_PLANNER_TESTS)
   trajcal_add_test(planners_${stem} ${source} LIBS trajcal::planners)
 endforeach()
 
+# Collision tests compare with the MoveIt-style baseline checker too.
+if(TARGET planners_test_collision)
+  target_link_libraries(planners_test_collision PRIVATE trajcal_moveit_baseline)
+endif()
+
 # Binaries that count allocations get the counting operator new / malloc replacements.
 foreach(test problems_test_no_alloc planners_test_nurbs_no_alloc planners_test_feedrate)
   if(TARGET ${test})
     target_sources(${test} PRIVATE ${CMAKE_CURRENT_SOURCE_DIR}/support/allocation_counter.cpp)
   endif()
 endforeach()
+
+# --- Batch runner (apps/batch_runner.*) ----------------------------------------------------
+# Unit tests of the runner, plus a small probe program that test_batch_runner starts under
+# `mpirun --oversubscribe --allow-run-as-root -np 2` (skipped when mpirun is not on PATH).
+# MPI and Threads are found again here: imported targets found in apps/ are not visible here.
+if(TARGET trajcal_batch AND EXISTS ${CMAKE_CURRENT_SOURCE_DIR}/apps/test_batch_runner.cpp)
+  find_package(Threads REQUIRED)
+  if(NOT TARGET MPI::MPI_CXX)
+    find_package(MPI REQUIRED COMPONENTS CXX)
+  endif()
+  add_executable(apps_mpi_batch_probe apps/mpi_batch_probe.cpp)
+  target_link_libraries(apps_mpi_batch_probe PRIVATE trajcal_batch)
+  trajcal_add_test(apps_test_batch_runner apps/test_batch_runner.cpp
+                   LIBS trajcal_batch nlohmann_json::nlohmann_json)
+  target_compile_definitions(apps_test_batch_runner PRIVATE
+    TRAJCAL_MPI_PROBE="$<TARGET_FILE:apps_mpi_batch_probe>")
+  add_dependencies(apps_test_batch_runner apps_mpi_batch_probe)
+endif()

@@ -36,6 +36,14 @@ TrajectoryResult plan(const Eigen::MatrixXd& waypoints) {
   return r;
 }
 
+// Per-sample IK budget far above the microseconds a warm-started sample takes, so a loaded
+// CI machine cannot turn scheduling delays into failures.
+CartesianIkParams untimed() {
+  CartesianIkParams p;
+  p.timeout_s = 1.0;
+  return p;
+}
+
 void expect_feasible(const CartesianIkResult& r) {
   EXPECT_TRUE(r.success) << r.message;
   EXPECT_EQ(r.failed_samples, 0);
@@ -56,7 +64,7 @@ TEST(CartesianPath, SeedPaperSinusoid) {
     w.col(i) = s.p0 + Eigen::Vector3d(x, 0.02 * std::sin(2 * M_PI * x / 0.1), 0.0);
   }
   const TrajectoryResult traj = plan(w);
-  const CartesianIkResult r = solve_cartesian_path(s.chain, s.q_start, traj);
+  const CartesianIkResult r = solve_cartesian_path(s.chain, s.q_start, traj, untimed());
   ASSERT_EQ(r.q.size(), traj.samples.size());
   expect_feasible(r);
 }
@@ -72,7 +80,7 @@ TEST(CartesianPath, SeedPaperSpatialCircularArc) {
     const double a = (2 * M_PI / 3) * i / (m - 1);  // 120 degrees
     w.col(i) = centre + radius * (std::cos(a) * u + std::sin(a) * v);
   }
-  const CartesianIkResult r = solve_cartesian_path(s.chain, s.q_start, plan(w));
+  const CartesianIkResult r = solve_cartesian_path(s.chain, s.q_start, plan(w), untimed());
   expect_feasible(r);
 }
 
@@ -81,7 +89,7 @@ TEST(CartesianPath, PositionOnlyAndErrors) {
   Eigen::MatrixXd w(3, 2);
   w.col(0) = s.p0;
   w.col(1) = s.p0 + Eigen::Vector3d(0.03, -0.02, 0.01);
-  CartesianIkParams params;
+  CartesianIkParams params = untimed();
   params.hold_orientation = false;
   expect_feasible(solve_cartesian_path(s.chain, s.q_start, plan(w), params));
   EXPECT_THROW(solve_cartesian_path(s.chain, Eigen::VectorXd::Zero(3), plan(w)), Error);
@@ -102,7 +110,7 @@ TEST(CartesianPath, UnreachablePathIsReported) {
   p.axis_acceleration = Eigen::Vector3d::Constant(5.0);
   p.axis_jerk = Eigen::Vector3d::Constant(50.0);
   const TrajectoryResult traj = plan_trajectory(fit_nurbs(w).curve, p);
-  CartesianIkParams params;
+  CartesianIkParams params = untimed();
   params.timeout_s = 0.001;
   const CartesianIkResult r = solve_cartesian_path(s.chain, s.q_start, traj, params);
   EXPECT_FALSE(r.success);

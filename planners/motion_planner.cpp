@@ -1,0 +1,629 @@
+#include "planners/motion_planner.hpp"
+
+#include <ompl/base/MotionValidator.h>
+#include <ompl/base/ProblemDefinition.h>
+#include <ompl/base/SpaceInformation.h>
+#include <ompl/base/StateValidityChecker.h>
+#include <ompl/base/goals/GoalStates.h>
+#include <ompl/base/objectives/PathLengthOptimizationObjective.h>
+#include <ompl/base/spaces/RealVectorStateSpace.h>
+#include <ompl/geometric/PathGeometric.h>
+#include <ompl/geometric/planners/est/BiEST.h>
+#include <ompl/geometric/planners/est/EST.h>
+#include <ompl/geometric/planners/fmt/FMT.h>
+#include <ompl/geometric/planners/informedtrees/BITstar.h>
+#include <ompl/geometric/planners/kpiece/BKPIECE1.h>
+#include <ompl/geometric/planners/kpiece/KPIECE1.h>
+#include <ompl/geometric/planners/kpiece/LBKPIECE1.h>
+#include <ompl/geometric/planners/prm/LazyPRM.h>
+#include <ompl/geometric/planners/prm/PRM.h>
+#include <ompl/geometric/planners/prm/PRMstar.h>
+#include <ompl/geometric/planners/rrt/BiTRRT.h>
+#include <ompl/geometric/planners/rrt/LazyRRT.h>
+#include <ompl/geometric/planners/rrt/RRT.h>
+#include <ompl/geometric/planners/rrt/RRTConnect.h>
+#include <ompl/geometric/planners/rrt/RRTstar.h>
+#include <ompl/geometric/planners/rrt/TRRT.h>
+#include <ompl/geometric/planners/sbl/SBL.h>
+#include <ompl/util/Console.h>
+#include <ompl/util/RandomNumbers.h>
+
+#include <algorithm>
+#include <atomic>
+#include <chrono>
+#include <cmath>
+#include <functional>
+#include <limits>
+#include <map>
+#include <mutex>
+
+#include "problems/error.hpp"
+
+namespace ob = ompl::base;
+namespace og = ompl::geometric;
+
+namespace trajcal {
+
+namespace {
+
+using Clock = std::chrono::steady_clock;
+
+double seconds_since(Clock::time_point t0) {
+  return std::chrono::duration<double>(Clock::now() - t0).count();
+}
+
+using PlannerFactory = std::function<ob::PlannerPtr(const ob::SpaceInformationPtr&)>;
+
+template <typename P>
+PlannerFactory factory() {
+  return [](const ob::SpaceInformationPtr& si) { return std::make_shared<P>(si); };
+}
+
+const std::map<std::string, PlannerFactory>& planner_table() {
+  static const std::map<std::string, PlannerFactory> table = {
+      {"RRTConnect", factory<og::RRTConnect>()},
+      {"RRT", factory<og::RRT>()},
+      {"RRTstar", factory<og::RRTstar>()},
+      {"BITstar", factory<og::BITstar>()},
+      {"PRM", factory<og::PRM>()},
+      {"PRMstar", factory<og::PRMstar>()},
+      {"LazyPRM", factory<og::LazyPRM>()},
+      {"KPIECE1", factory<og::KPIECE1>()},
+      {"BKPIECE1", factory<og::BKPIECE1>()},
+      {"LBKPIECE1", factory<og::LBKPIECE1>()},
+      {"EST", factory<og::EST>()},
+      {"BiEST", factory<og::BiEST>()},
+      {"SBL", factory<og::SBL>()},
+      {"LazyRRT", factory<og::LazyRRT>()},
+      {"TRRT", factory<og::TRRT>()},
+      {"BiTRRT", factory<og::BiTRRT>()},
+      {"FMT", factory<og::FMT>()},
+  };
+  return table;
+}
+
+std::string canonical_planner_name(std::string name) {
+  const std::string suffix = "kConfigDefault";
+  if (name.size() > suffix.size() &&
+      name.compare(name.size() - suffix.size(), suffix.size(), suffix) == 0)
+    name.erase(name.size() - suffix.size());
+  std::string out;
+  for (char c : name) out += c == '*' ? std::string("star") : std::string(1, c);
+  for (const auto& [key, f] : planner_table())
+    if (key.size() == out.size() &&
+        std::equal(key.begin(), key.end(), out.begin(), [](char a, char b) {
+          return std::tolower(static_cast<unsigned char>(a)) ==
+                 std::tolower(static_cast<unsigned char>(b));
+        }))
+      return key;
+  std::string list;
+  for (const auto& [key, f] : planner_table()) list += (list.empty() ? "" : ", ") + key;
+  throw Error("unknown planner '" + name + "' (known: " + list + ")");
+}
+
+// OMPL's sampler with our seed: reproducible sampling per job, whatever thread runs it.
+class SeededSampler final : public ob::RealVectorStateSampler {
+ public:
+  SeededSampler(const ob::StateSpace* space, std::uint_fast32_t seed)
+      : ob::RealVectorStateSampler(space) {
+    rng_.setLocalSeed(seed);
+  }
+};
+
+void silence_ompl() {
+  static std::once_flag once;
+  std::call_once(once, [] { ompl::msg::setLogLevel(ompl::msg::LOG_NONE); });
+}
+
+}  // namespace
+
+Eigen::VectorXd PlanningGroup::extract(const Eigen::VectorXd& full) const {
+  Eigen::VectorXd q(size());
+  for (int i = 0; i < size(); ++i) q[i] = full[q_indices[i]];
+  return q;
+}
+
+void PlanningGroup::insert(const Eigen::VectorXd& group_q, Eigen::VectorXd& full) const {
+  for (int i = 0; i < size(); ++i) full[q_indices[i]] = group_q[i];
+}
+
+PlanningGroup make_group(const Model& model, const std::string& name,
+                         const std::vector<std::string>& joint_names) {
+  if (joint_names.empty()) throw Error("planning group '" + name + "' has no joints");
+  PlanningGroup g;
+  g.name = name;
+  for (const auto& j : joint_names) {
+    const int index = model.find_joint(j);
+    if (index < 0) throw Error("planning group '" + name + "': unknown joint '" + j + "'");
+    const Joint& joint = model.joints()[index];
+    if (!joint.is_independent())
+      throw Error("planning group '" + name + "': joint '" + j + "' is " +
+                  (joint.is_mimic() ? "a mimic joint" : "fixed"));
+    if (std::find(g.q_indices.begin(), g.q_indices.end(), joint.q_index) != g.q_indices.end())
+      throw Error("planning group '" + name + "': joint '" + j + "' listed twice");
+    g.q_indices.push_back(joint.q_index);
+    g.joint_names.push_back(j);
+  }
+  g.lower.resize(g.size());
+  g.upper.resize(g.size());
+  for (int i = 0; i < g.size(); ++i) {
+    const double lo = model.lower_limits()[g.q_indices[i]];
+    const double hi = model.upper_limits()[g.q_indices[i]];
+    g.lower[i] = std::isfinite(lo) ? lo : -M_PI;
+    g.upper[i] = std::isfinite(hi) ? hi : M_PI;
+  }
+  return g;
+}
+
+std::vector<std::string> planner_names() {
+  std::vector<std::string> names;
+  for (const auto& [key, f] : planner_table()) names.push_back(key);
+  return names;
+}
+
+const char* to_string(PlanStatus status) {
+  switch (status) {
+    case PlanStatus::Solved: return "solved";
+    case PlanStatus::NoSolution: return "no_solution";
+    case PlanStatus::InvalidStart: return "invalid_start";
+    case PlanStatus::InvalidGoal: return "invalid_goal";
+    case PlanStatus::Error: return "error";
+  }
+  return "error";
+}
+
+double path_length(const std::vector<Eigen::VectorXd>& path) {
+  double length = 0.0;
+  for (size_t i = 1; i < path.size(); ++i) length += (path[i] - path[i - 1]).norm();
+  return length;
+}
+
+struct MotionPlanner::Ompl {
+  std::shared_ptr<ob::RealVectorStateSpace> space;
+  ob::SpaceInformationPtr si;
+  double resolution = 0.05;
+  std::atomic<std::uint_fast32_t> sampler_seed{1};
+};
+
+namespace {
+
+class Validity final : public ob::StateValidityChecker {
+ public:
+  Validity(const ob::SpaceInformationPtr& si, MotionPlanner& planner, int n)
+      : ob::StateValidityChecker(si), planner_(planner), q_(n) {}
+  bool isValid(const ob::State* state) const override {
+    const double* v = state->as<ob::RealVectorStateSpace::StateType>()->values;
+    for (int i = 0; i < q_.size(); ++i) q_[i] = v[i];
+    return planner_.valid(q_);
+  }
+
+ private:
+  MotionPlanner& planner_;
+  mutable Eigen::VectorXd q_;
+};
+
+class Motion final : public ob::MotionValidator {
+ public:
+  Motion(const ob::SpaceInformationPtr& si, MotionPlanner& planner, const double& resolution, int n)
+      : ob::MotionValidator(si), planner_(planner), resolution_(resolution), a_(n), b_(n), q_(n) {}
+  bool checkMotion(const ob::State* s1, const ob::State* s2) const override {
+    load(s1, a_);
+    load(s2, b_);
+    if (!planner_.valid(b_)) {
+      ++invalid_;
+      return false;
+    }
+    const bool ok = planner_.motion_valid(a_, b_, resolution_);
+    ok ? ++valid_ : ++invalid_;
+    return ok;
+  }
+  bool checkMotion(const ob::State* s1, const ob::State* s2,
+                   std::pair<ob::State*, double>& last_valid) const override {
+    load(s1, a_);
+    load(s2, b_);
+    const double span = (b_ - a_).cwiseAbs().maxCoeff();
+    const int steps = std::max(1, static_cast<int>(std::ceil(span / resolution_)));
+    for (int k = 1; k <= steps; ++k) {
+      const double t = static_cast<double>(k) / steps;
+      q_ = a_ + t * (b_ - a_);
+      if (!planner_.valid(q_)) {
+        const double t_ok = static_cast<double>(k - 1) / steps;
+        if (last_valid.first) si_->getStateSpace()->interpolate(s1, s2, t_ok, last_valid.first);
+        last_valid.second = t_ok;
+        ++invalid_;
+        return false;
+      }
+    }
+    ++valid_;
+    return true;
+  }
+
+ private:
+  static void load(const ob::State* s, Eigen::VectorXd& q) {
+    const double* v = s->as<ob::RealVectorStateSpace::StateType>()->values;
+    for (int i = 0; i < q.size(); ++i) q[i] = v[i];
+  }
+  MotionPlanner& planner_;
+  const double& resolution_;
+  mutable Eigen::VectorXd a_, b_, q_;
+};
+
+}  // namespace
+
+MotionPlanner::MotionPlanner(std::shared_ptr<const CollisionModel> model, PlanningGroup group,
+                             Eigen::VectorXd base)
+    : model_(std::move(model)), group_(std::move(group)), base_(std::move(base)), checker_(model_) {
+  if (base_.size() != model_->model().nq())
+    throw Error("motion planner: base configuration has " + std::to_string(base_.size()) +
+                " values, the robot has " + std::to_string(model_->model().nq()));
+  full_ = base_;
+  silence_ompl();
+  ompl_ = std::make_unique<Ompl>();
+  const int n = group_.size();
+  ompl_->space = std::make_shared<ob::RealVectorStateSpace>(n);
+  ob::RealVectorBounds bounds(n);
+  for (int i = 0; i < n; ++i) {
+    bounds.setLow(i, group_.lower[i]);
+    bounds.setHigh(i, group_.upper[i]);
+  }
+  ompl_->space->setBounds(bounds);
+  Ompl* o = ompl_.get();
+  ompl_->space->setStateSamplerAllocator([o](const ob::StateSpace* space) -> ob::StateSamplerPtr {
+    return std::make_shared<SeededSampler>(space, o->sampler_seed++);
+  });
+  ompl_->si = std::make_shared<ob::SpaceInformation>(ompl_->space);
+  ompl_->si->setStateValidityChecker(std::make_shared<Validity>(ompl_->si, *this, n));
+  ompl_->si->setMotionValidator(std::make_shared<Motion>(ompl_->si, *this, ompl_->resolution, n));
+  ompl_->si->setup();
+}
+
+MotionPlanner::~MotionPlanner() = default;
+
+void MotionPlanner::set_base(const Eigen::VectorXd& base) {
+  if (base.size() != base_.size()) throw Error("motion planner: base configuration size changed");
+  base_ = base;
+  full_ = base_;
+}
+
+Eigen::VectorXd& MotionPlanner::full(const Eigen::VectorXd& group_q) {
+  for (int i = 0; i < group_.size(); ++i) full_[group_.q_indices[i]] = group_q[i];
+  return full_;
+}
+
+bool MotionPlanner::valid(const Eigen::VectorXd& group_q) {
+  for (int i = 0; i < group_.size(); ++i)
+    if (!(group_q[i] >= group_.lower[i] - 1e-12 && group_q[i] <= group_.upper[i] + 1e-12))
+      return false;
+  return !checker_.in_collision(full(group_q));
+}
+
+bool MotionPlanner::motion_valid(const Eigen::VectorXd& a, const Eigen::VectorXd& b,
+                                 double resolution) {
+  ++motion_checks_;
+  const double span = (b - a).cwiseAbs().maxCoeff();
+  const int steps = static_cast<int>(std::ceil(span / resolution));
+  if (steps <= 1) return true;
+  int stride = 1;
+  while (stride < steps) stride *= 2;
+  Eigen::VectorXd& q = full_;
+  for (int s = stride / 2; s >= 1; s /= 2)
+    for (int k = s; k < steps; k += 2 * s) {
+      const double t = static_cast<double>(k) / steps;
+      for (int i = 0; i < group_.size(); ++i) q[group_.q_indices[i]] = a[i] + t * (b[i] - a[i]);
+      if (checker_.in_collision(q)) return false;
+    }
+  return true;
+}
+
+bool MotionPlanner::verify_segment(const Eigen::VectorXd& a, const Eigen::VectorXd& b,
+                                   double min_distance, double* min_clearance) {
+  const CollisionModel& cm = *model_;
+  const auto& bodies = cm.bodies();
+  const auto& motions = cm.model().motions();
+  const size_t nb = bodies.size();
+  // |dq| per body's joint over the whole segment (t from 0 to 1).
+  std::vector<double> joint_change(nb, 0.0);
+  Eigen::VectorXd delta_full = Eigen::VectorXd::Zero(cm.model().nq());
+  for (int i = 0; i < group_.size(); ++i) delta_full[group_.q_indices[i]] = std::abs(b[i] - a[i]);
+  for (size_t j = 1; j < nb; ++j) {
+    const JointMotion& mo = motions[bodies[j].motion];
+    if (mo.q_index >= 0) joint_change[j] = std::abs(mo.q_scale) * delta_full[mo.q_index];
+  }
+  const auto rate = [&](int j, int body) {
+    return motions[bodies[j].motion].type == JointType::Prismatic
+               ? joint_change[j]
+               : joint_change[j] * cm.body_rho(j, body);
+  };
+  // Speed bounds (m per unit t): of each body against the static world, and of the two bodies
+  // of each checked body pair relative to each other (joints both hang from move them as one).
+  std::vector<double> body_rate(nb, 0.0);
+  for (size_t body = 1; body < nb; ++body)
+    for (size_t j = 1; j < nb; ++j)
+      if (cm.is_ancestor_body(static_cast<int>(j), static_cast<int>(body)))
+        body_rate[body] += rate(static_cast<int>(j), static_cast<int>(body));
+  const auto& body_pairs = cm.body_pairs();
+  std::vector<double> pair_rate(body_pairs.size(), 0.0);
+  for (size_t k = 0; k < body_pairs.size(); ++k) {
+    const int x = body_pairs[k].a, y = body_pairs[k].b;
+    for (size_t j = 1; j < nb; ++j) {
+      const bool ax = cm.is_ancestor_body(static_cast<int>(j), x);
+      const bool ay = cm.is_ancestor_body(static_cast<int>(j), y);
+      if (ax && !ay) pair_rate[k] += rate(static_cast<int>(j), x);
+      if (ay && !ax) pair_rate[k] += rate(static_cast<int>(j), y);
+    }
+  }
+  if (cm.root_in_collision()) return false;
+  Eigen::VectorXd& q = full_;
+  constexpr double kExactBelow = 0.05;  // m: farther pairs use bounding-sphere lower bounds
+  double t = 0.0;
+  while (true) {
+    for (int i = 0; i < group_.size(); ++i) q[group_.q_indices[i]] = a[i] + t * (b[i] - a[i]);
+    checker_.body_distances(q, kExactBelow, world_distance_, pair_distance_);
+    double step = std::numeric_limits<double>::infinity();
+    const auto limit = [&](double distance, double speed) {
+      if (min_clearance) *min_clearance = std::min(*min_clearance, distance);
+      if (!(distance > min_distance)) return false;
+      if (speed > 0.0) step = std::min(step, (distance - 0.5 * min_distance) / speed);
+      return true;
+    };
+    for (size_t body = 1; body < nb; ++body)
+      if (!limit(world_distance_[body], body_rate[body])) return false;
+    for (size_t k = 0; k < body_pairs.size(); ++k)
+      if (!limit(pair_distance_[k], pair_rate[k])) return false;
+    if (t >= 1.0) return true;
+    t = std::min(1.0, t + step);
+  }
+}
+
+std::vector<Eigen::VectorXd> MotionPlanner::shortcut(std::vector<Eigen::VectorXd> path,
+                                                     const PlannerParams& params,
+                                                     double resolution) {
+  const Clock::time_point t0 = Clock::now();
+  const auto reduce = [&](std::vector<Eigen::VectorXd>& p) {
+    std::vector<Eigen::VectorXd> out{p.front()};
+    size_t i = 0;
+    while (i + 1 < p.size()) {
+      size_t j = p.size() - 1;
+      while (j > i + 1 && !(motion_valid(p[i], p[j], resolution) &&
+                            verify_segment(p[i], p[j], params.verify_clearance)))
+        --j;
+      out.push_back(p[j]);
+      i = j;
+    }
+    p.swap(out);
+  };
+  if (path.size() > 2) reduce(path);
+  std::uniform_real_distribution<double> unit(0.0, 1.0);
+  for (int it = 0; it < params.shortcut_iterations && path.size() > 2; ++it) {
+    if (seconds_since(t0) > params.simplify_time_limit) break;
+    std::vector<double> cumulative{0.0};
+    for (size_t i = 1; i < path.size(); ++i)
+      cumulative.push_back(cumulative.back() + (path[i] - path[i - 1]).norm());
+    const double total = cumulative.back();
+    if (total <= 0.0) break;
+    double s1 = unit(rng_) * total, s2 = unit(rng_) * total;
+    if (s1 > s2) std::swap(s1, s2);
+    const auto locate = [&](double s, size_t& seg) {
+      seg = std::upper_bound(cumulative.begin(), cumulative.end(), s) - cumulative.begin() - 1;
+      seg = std::min(seg, path.size() - 2);
+      const double len = cumulative[seg + 1] - cumulative[seg];
+      const double t = len > 0.0 ? (s - cumulative[seg]) / len : 0.0;
+      return Eigen::VectorXd(path[seg] + t * (path[seg + 1] - path[seg]));
+    };
+    size_t i1, i2;
+    const Eigen::VectorXd a = locate(s1, i1);
+    const Eigen::VectorXd b = locate(s2, i2);
+    if (i1 == i2) continue;  // same segment: nothing to gain
+    if (!motion_valid(a, b, resolution) || !verify_segment(a, b, params.verify_clearance)) continue;
+    std::vector<Eigen::VectorXd> next(path.begin(), path.begin() + i1 + 1);
+    next.push_back(a);
+    next.push_back(b);
+    next.insert(next.end(), path.begin() + i2 + 1, path.end());
+    if (path_length(next) < path_length(path) - 1e-9) path.swap(next);
+  }
+  if (path.size() > 2) reduce(path);
+  return path;
+}
+
+PlanResult MotionPlanner::plan(const Eigen::VectorXd& start,
+                               const std::vector<Eigen::VectorXd>& goals,
+                               const PlannerParams& params) {
+  PlanResult result;
+  const int n = group_.size();
+  const CollisionCounters counters0 = checker_.counters();
+  const long long motions0 = motion_checks_;
+  const auto finish = [&](PlanStatus status, std::string message) {
+    result.status = status;
+    result.message = std::move(message);
+    const CollisionCounters& c = checker_.counters();
+    result.collisions = {c.states - counters0.states, c.narrow - counters0.narrow,
+                         c.fcl_calls - counters0.fcl_calls};
+    result.motion_checks = motion_checks_ - motions0;
+    return result;
+  };
+  const auto check_size = [&](const Eigen::VectorXd& q, const std::string& what) {
+    if (q.size() != n)
+      throw Error(what + " has " + std::to_string(q.size()) + " values, group '" + group_.name +
+                  "' has " + std::to_string(n) + " joints");
+    for (int i = 0; i < n; ++i)
+      if (!std::isfinite(q[i]))
+        throw Error(what + ": joint '" + group_.joint_names[i] + "' is not finite");
+  };
+  if (!(params.time_limit > 0.0)) throw Error("planner time_limit must be > 0");
+  if (!(params.resolution > 0.0)) throw Error("planner resolution must be > 0");
+  if (!(params.verify_clearance > 0.0)) throw Error("planner verify_clearance must be > 0");
+  check_size(start, "start");
+  if (goals.empty()) throw Error("no goal given");
+  for (size_t g = 0; g < goals.size(); ++g) check_size(goals[g], "goal " + std::to_string(g));
+
+  rng_.seed(params.seed);
+  ompl_->sampler_seed = static_cast<std::uint_fast32_t>(params.seed * 7919 + 1);
+  const auto outside = [&](const Eigen::VectorXd& q) -> std::string {
+    for (int i = 0; i < n; ++i)
+      if (q[i] < group_.lower[i] - 1e-9 || q[i] > group_.upper[i] + 1e-9)
+        return "joint '" + group_.joint_names[i] + "' = " + std::to_string(q[i]) +
+               " is outside its limits [" + std::to_string(group_.lower[i]) + ", " +
+               std::to_string(group_.upper[i]) + "]";
+    return "";
+  };
+  Contact contact;
+  if (const std::string bad = outside(start); !bad.empty())
+    return finish(PlanStatus::InvalidStart, "start: " + bad);
+  if (checker_.in_collision(full(start), contact))
+    return finish(PlanStatus::InvalidStart,
+                  "start is in collision (" + contact.a + " - " + contact.b + ")");
+  std::vector<int> valid_goals;
+  std::string goal_problem;
+  for (size_t g = 0; g < goals.size(); ++g) {
+    if (const std::string bad = outside(goals[g]); !bad.empty()) {
+      goal_problem = "goal " + std::to_string(g) + ": " + bad;
+      continue;
+    }
+    if (checker_.in_collision(full(goals[g]), contact)) {
+      goal_problem =
+          "goal " + std::to_string(g) + " is in collision (" + contact.a + " - " + contact.b + ")";
+      continue;
+    }
+    valid_goals.push_back(static_cast<int>(g));
+  }
+  if (valid_goals.empty())
+    return finish(PlanStatus::InvalidGoal, goals.size() == 1
+                                               ? goal_problem
+                                               : "every goal is invalid; last: " + goal_problem);
+
+  const std::string planner_name = canonical_planner_name(params.planner);
+  std::vector<Eigen::VectorXd> usable;
+  for (int g : valid_goals) usable.push_back(goals[g]);
+  const Clock::time_point t_begin = Clock::now();
+  double resolution = params.resolution;
+  for (int attempt = 0; attempt <= params.max_replans; ++attempt) {
+    result.replans = attempt;
+    std::vector<Eigen::VectorXd> raw;
+    int reached = -1;
+    const Clock::time_point t0 = Clock::now();
+    const double budget = params.time_limit - seconds_since(t_begin);
+    const bool found = budget > 0.0 && search(start, usable, params, planner_name, budget,
+                                              resolution, raw, reached, result.restarts);
+    result.planning_time_s += seconds_since(t0);
+    if (!found)
+      return finish(PlanStatus::NoSolution, "no path found by " + planner_name + " within " +
+                                                std::to_string(params.time_limit) + " s");
+    result.goal_index = valid_goals[reached];
+    result.raw_waypoints = static_cast<int>(raw.size());
+
+    const Clock::time_point t1 = Clock::now();
+    std::vector<Eigen::VectorXd> path = shortcut(raw, params, resolution);
+    result.simplification_time_s += seconds_since(t1);
+
+    // Verify every segment; one that fails is repaired locally by a search between its ends
+    // at a quarter of the resolution (its shortcut pieces verified the same way).
+    const Clock::time_point t2 = Clock::now();
+    double clearance = std::numeric_limits<double>::infinity();
+    std::vector<Eigen::VectorXd> verified{path.front()};
+    bool ok = true;
+    for (size_t k = 1; k < path.size() && ok; ++k) {
+      if (verify_segment(path[k - 1], path[k], params.verify_clearance, &clearance)) {
+        verified.push_back(path[k]);
+        continue;
+      }
+      const double fine = resolution / 4.0;
+      const double repair_budget =
+          std::min(0.25 * params.time_limit, params.time_limit - seconds_since(t_begin));
+      std::vector<Eigen::VectorXd> piece;
+      int unused = 0;
+      const Clock::time_point tr = Clock::now();
+      ok = repair_budget > 0.0 && search(path[k - 1], {path[k]}, params, planner_name,
+                                         repair_budget, fine, piece, unused, result.restarts);
+      result.planning_time_s += seconds_since(tr);
+      if (!ok) break;
+      piece = shortcut(piece, params, fine);
+      for (size_t i = 1; i < piece.size() && ok; ++i) {
+        ok = verify_segment(piece[i - 1], piece[i], params.verify_clearance, &clearance);
+        verified.push_back(piece[i]);
+      }
+      if (ok) ++result.repairs;
+    }
+    result.verification_time_s += seconds_since(t2);
+    if (ok) {
+      result.path = std::move(verified);
+      result.path_length = path_length(result.path);
+      result.min_clearance = clearance;
+      return finish(PlanStatus::Solved, "solved by " + planner_name);
+    }
+    resolution /= 4.0;
+  }
+  return finish(PlanStatus::NoSolution,
+                "every path found collided under the continuous verification (resolution down "
+                "to " +
+                    std::to_string(resolution * 4.0) + " rad)");
+}
+
+bool MotionPlanner::search(const Eigen::VectorXd& start, const std::vector<Eigen::VectorXd>& goals,
+                           const PlannerParams& params, const std::string& planner_name,
+                           double time_limit, double resolution, std::vector<Eigen::VectorXd>& raw,
+                           int& reached, int& runs) {
+  const int n = group_.size();
+  const double saved_resolution = ompl_->resolution;
+  ompl_->resolution = resolution;
+  raw.clear();
+  // Trivial case: a goal reachable in a straight line.
+  for (size_t g = 0; g < goals.size(); ++g)
+    if (motion_valid(start, goals[g], resolution)) {
+      raw = {start, goals[g]};
+      reached = static_cast<int>(g);
+      ompl_->resolution = saved_resolution;
+      return true;
+    }
+  const Clock::time_point t0 = Clock::now();
+  auto pdef = std::make_shared<ob::ProblemDefinition>(ompl_->si);
+  ob::ScopedState<> s(ompl_->space);
+  for (int i = 0; i < n; ++i) s[i] = start[i];
+  pdef->addStartState(s);
+  auto goal_states = std::make_shared<ob::GoalStates>(ompl_->si);
+  for (const auto& goal : goals) {
+    ob::ScopedState<> gs(ompl_->space);
+    for (int i = 0; i < n; ++i) gs[i] = goal[i];
+    goal_states->addState(gs);
+  }
+  pdef->setGoal(goal_states);
+  auto objective = std::make_shared<ob::PathLengthOptimizationObjective>(ompl_->si);
+  if (!params.optimize)
+    objective->setCostThreshold(ob::Cost(std::numeric_limits<double>::infinity()));
+  pdef->setOptimizationObjective(objective);
+  // Restarts: sampling planners' run times are heavy-tailed, so a fresh tree after a growing
+  // time slice beats one long run. The last slice takes what is left.
+  ob::PlannerStatus status = ob::PlannerStatus::TIMEOUT;
+  double slice = params.restart_after > 0.0 ? params.restart_after : time_limit;
+  while (true) {
+    const double remaining = time_limit - seconds_since(t0);
+    if (remaining <= 0.0) break;
+    pdef->clearSolutionPaths();
+    ob::PlannerPtr planner = planner_table().at(planner_name)(ompl_->si);
+    if (params.range > 0.0 && planner->params().hasParam("range"))
+      planner->params().setParam("range", std::to_string(params.range));
+    planner->setProblemDefinition(pdef);
+    planner->setup();
+    status = planner->solve(std::min(slice, remaining));
+    ++runs;
+    if (status == ob::PlannerStatus::EXACT_SOLUTION) break;
+    slice *= 2.0;
+  }
+  ompl_->resolution = saved_resolution;
+  if (status != ob::PlannerStatus::EXACT_SOLUTION) return false;
+  const auto& path = *pdef->getSolutionPath()->as<og::PathGeometric>();
+  for (size_t k = 0; k < path.getStateCount(); ++k) {
+    const double* v = path.getState(k)->as<ob::RealVectorStateSpace::StateType>()->values;
+    raw.emplace_back(Eigen::Map<const Eigen::VectorXd>(v, n));
+  }
+  double best = std::numeric_limits<double>::infinity();
+  for (size_t g = 0; g < goals.size(); ++g) {
+    const double d = (raw.back() - goals[g]).norm();
+    if (d < best) {
+      best = d;
+      reached = static_cast<int>(g);
+    }
+  }
+  return true;
+}
+
+}  // namespace trajcal

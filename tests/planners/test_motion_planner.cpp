@@ -1,0 +1,286 @@
+// planners/motion_planner.cpp: OMPL planning over a group with our checker, shortcutting, and
+// the continuous verification, on medarm (bundled) and on MotionBenchMaker Baxter problems.
+#include <gtest/gtest.h>
+
+#include <cstdlib>
+#include <random>
+
+#include "planners/motion_planner.hpp"
+#include "problems/kinematics.hpp"
+#include "problems/robot.hpp"
+#include "tests/support/temp_dir.hpp"
+#include "tests/support/test_support.hpp"
+
+namespace trajcal {
+namespace {
+
+std::vector<std::string> left_arm_joints() {
+  std::vector<std::string> j;
+  for (int i = 1; i <= 7; ++i) j.push_back("left_joint" + std::to_string(i));
+  return j;
+}
+
+Eigen::VectorXd state(const Robot& robot, const std::string& name) {
+  Eigen::VectorXd q = robot.model->neutral_configuration();
+  for (const auto& s : robot.srdf->group_states)
+    if (s.name == name)
+      for (const auto& [joint, value] : s.joint_values)
+        q[robot.model->joints()[robot.model->find_joint(joint)].q_index] = value;
+  return q;
+}
+
+// Dense discrete check of a returned path, independent of the planner's own verification.
+bool dense_path_free(MotionPlanner& planner, const std::vector<Eigen::VectorXd>& path) {
+  for (size_t k = 1; k < path.size(); ++k)
+    if (!planner.motion_valid(path[k - 1], path[k], 0.002)) return false;
+  for (const auto& q : path)
+    if (!planner.valid(q)) return false;
+  return true;
+}
+
+struct MedarmCase {
+  Robot robot = load_robot("medarm");
+  Eigen::VectorXd start_full, goal_full;
+  Scene scene;
+  MedarmCase() {
+    start_full = state(robot, "home");
+    goal_full = state(robot, "ready");
+    // A ball where the left tool passes halfway along the straight joint-space line: the
+    // straight motion collides, a detour exists.
+    const Eigen::VectorXd mid = 0.5 * (start_full + goal_full);
+    KinematicsData kin(*robot.model);
+    forward_kinematics(*robot.model, kin, mid);
+    SceneShape ball;
+    ball.type = GeometryType::Sphere;
+    ball.radius = 0.06;
+    ball.pose.translation() =
+        frame_pose(*robot.model, kin, robot.model->frame("left_tool")).translation();
+    scene.objects.push_back({"ball", {ball}});
+  }
+  std::unique_ptr<MotionPlanner> planner(
+      const std::vector<std::string>& joints = left_arm_joints()) {
+    auto cm = std::make_shared<CollisionModel>(robot.model, &*robot.srdf, scene);
+    return std::make_unique<MotionPlanner>(cm, make_group(*robot.model, "left", joints),
+                                           start_full);
+  }
+};
+
+TEST(MotionPlanner, DetoursAroundAnObstacleOnTheStraightLine) {
+  MedarmCase c;
+  auto planner = c.planner();
+  const Eigen::VectorXd start = planner->group().extract(c.start_full);
+  const Eigen::VectorXd goal = planner->group().extract(c.goal_full);
+  ASSERT_TRUE(planner->valid(start));
+  ASSERT_TRUE(planner->valid(goal));
+  ASSERT_FALSE(planner->motion_valid(start, goal, 0.01)) << "the test obstacle must block the line";
+  PlannerParams params;
+  params.time_limit = 5.0;
+  const PlanResult r = planner->plan(start, {goal}, params);
+  ASSERT_EQ(r.status, PlanStatus::Solved) << r.message;
+  ASSERT_GE(r.path.size(), 3u);
+  EXPECT_TRUE(r.path.front().isApprox(start));
+  EXPECT_TRUE(r.path.back().isApprox(goal));
+  EXPECT_TRUE(dense_path_free(*planner, r.path));
+  for (const auto& q : r.path)
+    for (int i = 0; i < q.size(); ++i) {
+      EXPECT_GE(q[i], planner->group().lower[i] - 1e-12);
+      EXPECT_LE(q[i], planner->group().upper[i] + 1e-12);
+    }
+  EXPECT_GT(r.min_clearance, params.verify_clearance);
+  EXPECT_NEAR(r.path_length, path_length(r.path), 1e-12);
+  EXPECT_GT(r.collisions.states, 0);
+}
+
+TEST(MotionPlanner, EveryNamedPlannerSolvesIt) {
+  MedarmCase c;
+  auto planner = c.planner();
+  const Eigen::VectorXd start = planner->group().extract(c.start_full);
+  const Eigen::VectorXd goal = planner->group().extract(c.goal_full);
+  for (const std::string name :
+       {"RRTConnect", "RRT*", "BIT*", "PRM*", "KPIECE1", "RRTConnectkConfigDefault"}) {
+    PlannerParams params;
+    params.planner = name;
+    params.time_limit = 5.0;
+    const PlanResult r = planner->plan(start, {goal}, params);
+    EXPECT_EQ(r.status, PlanStatus::Solved) << name << ": " << r.message;
+    if (r.status == PlanStatus::Solved) EXPECT_TRUE(dense_path_free(*planner, r.path)) << name;
+  }
+}
+
+TEST(MotionPlanner, SameSeedSamePath) {
+  MedarmCase c;
+  auto a = c.planner();
+  auto b = c.planner();
+  const Eigen::VectorXd start = a->group().extract(c.start_full);
+  const Eigen::VectorXd goal = a->group().extract(c.goal_full);
+  PlannerParams params;
+  params.seed = 42;
+  params.restart_after = 0.0;
+  params.time_limit = 5.0;
+  const PlanResult ra = a->plan(start, {goal}, params);
+  const PlanResult rb = b->plan(start, {goal}, params);
+  ASSERT_EQ(ra.status, PlanStatus::Solved);
+  ASSERT_EQ(rb.status, PlanStatus::Solved);
+  ASSERT_EQ(ra.path.size(), rb.path.size());
+  for (size_t k = 0; k < ra.path.size(); ++k) EXPECT_TRUE(ra.path[k].isApprox(rb.path[k], 1e-12));
+}
+
+TEST(MotionPlanner, SeveralGoalsAnyOneReached) {
+  MedarmCase c;
+  auto planner = c.planner();
+  const Eigen::VectorXd start = planner->group().extract(c.start_full);
+  Eigen::VectorXd bad = planner->group().extract(c.goal_full);
+  bad[0] = 1e3;  // outside the limits: dropped
+  const Eigen::VectorXd goal = planner->group().extract(c.goal_full);
+  const PlanResult r = planner->plan(start, {bad, goal}, PlannerParams{});
+  ASSERT_EQ(r.status, PlanStatus::Solved) << r.message;
+  EXPECT_EQ(r.goal_index, 1);
+}
+
+TEST(MotionPlanner, InvalidStartsAndGoalsAreReportedNotPlanned) {
+  MedarmCase c;
+  auto planner = c.planner();
+  const Eigen::VectorXd start = planner->group().extract(c.start_full);
+  const Eigen::VectorXd mid = 0.5 * (start + planner->group().extract(c.goal_full));
+  const PlanResult g = planner->plan(start, {mid}, PlannerParams{});
+  EXPECT_EQ(g.status, PlanStatus::InvalidGoal);
+  EXPECT_NE(g.message.find("ball"), std::string::npos) << g.message;
+  const PlanResult s = planner->plan(mid, {start}, PlannerParams{});
+  EXPECT_EQ(s.status, PlanStatus::InvalidStart);
+  Eigen::VectorXd out = start;
+  out[2] = 100.0;
+  const PlanResult l = planner->plan(out, {start}, PlannerParams{});
+  EXPECT_EQ(l.status, PlanStatus::InvalidStart);
+  EXPECT_NE(l.message.find("left_joint3"), std::string::npos) << l.message;
+  EXPECT_THROW(planner->plan(Eigen::VectorXd::Zero(3), {start}, PlannerParams{}), Error);
+  Eigen::VectorXd nan = start;
+  nan[1] = std::nan("");
+  EXPECT_THROW(planner->plan(nan, {start}, PlannerParams{}), Error);
+  PlannerParams unknown;
+  unknown.planner = "NoSuchPlanner";
+  try {
+    planner->plan(start, {planner->group().extract(c.goal_full)}, unknown);
+    FAIL();
+  } catch (const Error& e) {
+    EXPECT_NE(std::string(e.what()).find("RRTConnect"), std::string::npos) << e.what();
+  }
+}
+
+TEST(MotionPlanner, OneJointBlockedIsInfeasibleWithinTheTimeLimit) {
+  MedarmCase c;
+  // Only the left shoulder joint moves: the ball blocks the only (1-D) way.
+  auto planner = c.planner({"left_joint2"});
+  Eigen::VectorXd start(1), goal(1);
+  start << c.start_full[c.robot.model->joints()[c.robot.model->find_joint("left_joint2")].q_index];
+  goal << -1.2;
+  // Put a ball on the swept path of the tool between the two.
+  SceneShape ball;
+  ball.type = GeometryType::Sphere;
+  ball.radius = 0.05;
+  Eigen::VectorXd q = c.start_full;
+  q[c.robot.model->joints()[c.robot.model->find_joint("left_joint2")].q_index] =
+      0.5 * (start[0] + goal[0]);
+  KinematicsData kin(*c.robot.model);
+  forward_kinematics(*c.robot.model, kin, q);
+  ball.pose.translation() =
+      frame_pose(*c.robot.model, kin, c.robot.model->frame("left_tool")).translation();
+  c.scene.objects = {{"ball", {ball}}};
+  planner = c.planner({"left_joint2"});
+  ASSERT_TRUE(planner->valid(start));
+  ASSERT_TRUE(planner->valid(goal));
+  PlannerParams params;
+  params.time_limit = 0.3;
+  const auto t0 = std::chrono::steady_clock::now();
+  const PlanResult r = planner->plan(start, {goal}, params);
+  const double elapsed =
+      std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+  EXPECT_EQ(r.status, PlanStatus::NoSolution) << r.message;
+  EXPECT_LT(elapsed, 5.0);  // bounded by the time limit, not a hang (generous for slow CI)
+}
+
+TEST(MotionPlanner, ContinuousVerificationCatchesWhatCoarseChecksMiss) {
+  Robot robot = load_robot("medarm");
+  Eigen::VectorXd a_full = state(robot, "home");
+  Eigen::VectorXd b_full = a_full;
+  const int j1 = robot.model->joints()[robot.model->find_joint("left_joint1")].q_index;
+  b_full[j1] = a_full[j1] + 1.0;
+  // A thin plate where the tool passes at t = 0.37 of the motion: a 0.5 rad resolution checks
+  // only t = 0.5 and the ends.
+  Eigen::VectorXd probe = a_full;
+  probe[j1] = a_full[j1] + 0.37;
+  KinematicsData kin(*robot.model);
+  forward_kinematics(*robot.model, kin, probe);
+  SceneShape plate;
+  plate.type = GeometryType::Sphere;
+  plate.radius = 0.01;
+  plate.pose.translation() =
+      frame_pose(*robot.model, kin, robot.model->frame("left_tool")).translation();
+  Scene scene;
+  scene.objects.push_back({"pin", {plate}});
+  auto cm = std::make_shared<CollisionModel>(robot.model, &*robot.srdf, scene);
+  MotionPlanner planner(cm, make_group(*robot.model, "left", left_arm_joints()), a_full);
+  const Eigen::VectorXd a = planner.group().extract(a_full), b = planner.group().extract(b_full);
+  ASSERT_TRUE(planner.valid(a));
+  ASSERT_TRUE(planner.valid(b));
+  EXPECT_TRUE(planner.motion_valid(a, b, 0.5));      // the coarse check misses the pin
+  EXPECT_FALSE(planner.verify_segment(a, b, 1e-4));  // the continuous one does not
+  // Without the pin the same segment passes, with its clearance reported.
+  auto clean = std::make_shared<CollisionModel>(robot.model, &*robot.srdf, Scene{});
+  MotionPlanner free_planner(clean, make_group(*robot.model, "left", left_arm_joints()), a_full);
+  double clearance = std::numeric_limits<double>::infinity();
+  EXPECT_TRUE(free_planner.verify_segment(a, b, 1e-4, &clearance));
+  EXPECT_GT(clearance, 1e-4);
+}
+
+TEST(MotionPlanner, SolvesMotionBenchMakerBaxterProblems) {
+  const auto urdf = test::shared_file("robots/baxter/baxter_spherized.urdf");
+  const auto srdf_path = test::shared_file("robots/baxter/baxter.srdf");
+  const auto archive = test::shared_file("benchmarks/mbm-baxter/problems.tar.bz2");
+  if (!urdf || !srdf_path || !archive)
+    GTEST_SKIP() << "needs ../shared Baxter files (" << test::shared_dir() << ")";
+  test::TempDir dir("trajcal-mbm");
+  const std::string set = "problems/bookshelf_tall_both_arms_easy_baxter/";
+  const std::vector<std::string> ids = {"0301", "0002", "0010"};
+  std::string files;
+  for (const auto& id : ids)
+    files += " " + set + "scene" + id + ".yaml " + set + "request" + id + ".yaml";
+  ASSERT_EQ(
+      std::system(("tar -xjf '" + *archive + "' -C '" + dir.path().string() + "'" + files).c_str()),
+      0);
+  Robot robot = load_robot(*urdf);
+  const Srdf srdf = load_srdf_file(*srdf_path);
+  int solved = 0, valid = 0;
+  for (const auto& id : ids) {
+    const Scene scene =
+        load_moveit_scene_file((dir.path() / (set + "scene" + id + ".yaml")).string());
+    const MotionPlanRequest req =
+        load_motion_plan_request_file((dir.path() / (set + "request" + id + ".yaml")).string());
+    Eigen::VectorXd base = robot.model->neutral_configuration();
+    for (const auto& [name, value] : req.start)
+      if (const int j = robot.model->find_joint(name);
+          j >= 0 && robot.model->joints()[j].is_independent())
+        base[robot.model->joints()[j].q_index] = value;
+    std::vector<std::string> joints;
+    Eigen::VectorXd goal(static_cast<int>(req.goal.size()));
+    for (size_t i = 0; i < req.goal.size(); ++i) {
+      joints.push_back(req.goal[i].first);
+      goal[static_cast<int>(i)] = req.goal[i].second;
+    }
+    auto cm = std::make_shared<CollisionModel>(robot.model, &srdf, scene);
+    MotionPlanner planner(cm, make_group(*robot.model, req.group_name, joints), base);
+    PlannerParams params;
+    params.time_limit = 10.0;
+    const PlanResult r = planner.plan(planner.group().extract(base), {goal}, params);
+    if (r.status == PlanStatus::InvalidGoal) continue;
+    ++valid;
+    if (r.status == PlanStatus::Solved) {
+      ++solved;
+      EXPECT_TRUE(dense_path_free(planner, r.path)) << "problem " << id;
+    }
+  }
+  EXPECT_GT(valid, 0);
+  EXPECT_EQ(solved, valid);
+}
+
+}  // namespace
+}  // namespace trajcal
