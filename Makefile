@@ -1,6 +1,7 @@
 # trajcal — top-level entry points. Each target installs missing Debian packages and builds
 # first, so a fresh clone on a fresh Debian 12 machine needs nothing else.
-#   make demo    build, then run the main job on the bundled default robot (medarm)
+#   make demo    build, then run the main job on the bundled default robot (medarm): the
+#                plan-job batch examples/jobs/demo.yaml, results under ./out/demo
 #   make test    build, then run the whole GoogleTest suite through ctest
 #   make bench   build, then run the benchmarks (ours beside KDL, with ratios)
 BUILD_DIR  ?= build
@@ -29,6 +30,7 @@ demo: build
 	$(TRAJCAL) traj --robot seed-arm --space cartesian --seed "0.2 0.5 0.1 0.9 0.1 0.6 0" \
 	  --waypoints examples/trajectories/seed_arm_sinusoid.csv --vmax 0.05 --amax 0.5 --jmax 5 \
 	  --out $(BUILD_DIR)/demo_sinusoid.csv
+	$(TRAJCAL) batch examples/jobs/demo.yaml --out out/demo --threads 2
 
 test: build
 	cd $(BUILD_DIR) && ctest --output-on-failure -j$(JOBS)
@@ -36,6 +38,11 @@ test: build
 BENCH_SAMPLES ?= 10000
 BAXTER = $(SHARED_DIR)/robots/baxter/baxter.urdf
 YUMI   = $(SHARED_DIR)/robots/yumi/yumi.urdf
+BAXTER_SPHERES = $(SHARED_DIR)/robots/baxter/baxter_spherized.urdf
+BAXTER_SRDF    = $(SHARED_DIR)/robots/baxter/baxter.srdf
+MBM_PROBLEMS   = $(SHARED_DIR)/benchmarks/mbm-baxter/problems.tar.bz2
+MBM_LIMIT     ?= 60
+MBM            = $(TRAJCAL) mbm --robot $(BAXTER_SPHERES) --srdf $(BAXTER_SRDF) $(MBM_PROBLEMS)
 
 bench: build
 	$(BUILD_DIR)/benches/bench_kinematics
@@ -51,6 +58,12 @@ bench: build
 	  $(TRAJCAL) ik-bench --robot $(YUMI) --chain yumi_body:yumi_link_7_r --samples $(BENCH_SAMPLES) --seed-mode random; \
 	else echo "bench: $(YUMI) not found; skipping YuMi"; fi
 	$(TRAJCAL) ik-bench --robot medarm --dual --samples 1000 --solvers ceres,ipopt
+	$(BUILD_DIR)/benches/bench_collision
+	@if [ -f $(MBM_PROBLEMS) ]; then \
+	  $(MBM) --no-baseline && \
+	  $(MBM) --limit $(MBM_LIMIT) && \
+	  $(MBM) --limit $(MBM_LIMIT) --baseline-range 0.5; \
+	else echo "bench: $(MBM_PROBLEMS) not found; skipping MotionBenchMaker"; fi
 
 # AddressSanitizer + UBSan build and test run in its own folder.
 sanitize:

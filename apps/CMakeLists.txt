@@ -6,6 +6,7 @@ add_executable(trajcal
   cmd_ik.cpp
   cmd_traj.cpp
   cmd_mbm.cpp
+  cmd_srdf.cpp
   cmd_plan.cpp
   cmd_batch.cpp
 )

@@ -15,5 +15,6 @@ Runner register_traj(CLI::App& app);
 Runner register_mbm(CLI::App& app);
 Runner register_plan(CLI::App& app);
 Runner register_batch(CLI::App& app);
+Runner register_srdf(CLI::App& app);
 
 }  // namespace trajcal::cli

@@ -322,8 +322,10 @@ bool MotionPlanner::verify_segment(const Eigen::VectorXd& a, const Eigen::Vector
   const auto& motions = cm.model().motions();
   const size_t nb = bodies.size();
   // |dq| per body's joint over the whole segment (t from 0 to 1).
-  std::vector<double> joint_change(nb, 0.0);
-  Eigen::VectorXd delta_full = Eigen::VectorXd::Zero(cm.model().nq());
+  std::vector<double>& joint_change = joint_change_;
+  joint_change.assign(nb, 0.0);
+  Eigen::VectorXd& delta_full = delta_full_;
+  delta_full.setZero(cm.model().nq());
   for (int i = 0; i < group_.size(); ++i) delta_full[group_.q_indices[i]] = std::abs(b[i] - a[i]);
   for (size_t j = 1; j < nb; ++j) {
     const JointMotion& mo = motions[bodies[j].motion];
@@ -336,13 +338,15 @@ bool MotionPlanner::verify_segment(const Eigen::VectorXd& a, const Eigen::Vector
   };
   // Speed bounds (m per unit t): of each body against the static world, and of the two bodies
   // of each checked body pair relative to each other (joints both hang from move them as one).
-  std::vector<double> body_rate(nb, 0.0);
+  std::vector<double>& body_rate = body_rate_;
+  body_rate.assign(nb, 0.0);
   for (size_t body = 1; body < nb; ++body)
     for (size_t j = 1; j < nb; ++j)
       if (cm.is_ancestor_body(static_cast<int>(j), static_cast<int>(body)))
         body_rate[body] += rate(static_cast<int>(j), static_cast<int>(body));
   const auto& body_pairs = cm.body_pairs();
-  std::vector<double> pair_rate(body_pairs.size(), 0.0);
+  std::vector<double>& pair_rate = pair_rate_;
+  pair_rate.assign(body_pairs.size(), 0.0);
   for (size_t k = 0; k < body_pairs.size(); ++k) {
     const int x = body_pairs[k].a, y = body_pairs[k].b;
     for (size_t j = 1; j < nb; ++j) {
@@ -568,7 +572,8 @@ bool MotionPlanner::search(const Eigen::VectorXd& start, const std::vector<Eigen
   raw.clear();
   // Trivial case: a goal reachable in a straight line.
   for (size_t g = 0; g < goals.size(); ++g)
-    if (motion_valid(start, goals[g], resolution)) {
+    if (motion_valid(start, goals[g], resolution) &&
+        verify_segment(start, goals[g], params.verify_clearance)) {
       raw = {start, goals[g]};
       reached = static_cast<int>(g);
       ompl_->resolution = saved_resolution;

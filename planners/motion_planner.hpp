@@ -121,7 +121,9 @@ class MotionPlanner {
   std::unique_ptr<Ompl> ompl_;
   std::mt19937_64 rng_;
   long long motion_checks_ = 0;
-  std::vector<double> world_distance_, pair_distance_;
+  // verify_segment scratch (sized on first use, then reused)
+  std::vector<double> world_distance_, pair_distance_, joint_change_, body_rate_, pair_rate_;
+  Eigen::VectorXd delta_full_;
 };
 
 double path_length(const std::vector<Eigen::VectorXd>& path);

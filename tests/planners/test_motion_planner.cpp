@@ -103,7 +103,9 @@ TEST(MotionPlanner, EveryNamedPlannerSolvesIt) {
     params.time_limit = 5.0;
     const PlanResult r = planner->plan(start, {goal}, params);
     EXPECT_EQ(r.status, PlanStatus::Solved) << name << ": " << r.message;
-    if (r.status == PlanStatus::Solved) EXPECT_TRUE(dense_path_free(*planner, r.path)) << name;
+    if (r.status == PlanStatus::Solved) {
+      EXPECT_TRUE(dense_path_free(*planner, r.path)) << name;
+    }
   }
 }
 

@@ -1,0 +1,243 @@
+// End-to-end tests of `trajcal plan` and `trajcal batch`: exit codes (0 solved, 1 not solved,
+// 2 bad input), --json printing exactly one object, outputs on disk, and a batch with a failing
+// job whose neighbours still solve, merged results and resume.
+#include <gtest/gtest.h>
+#include <sys/wait.h>
+#include <unistd.h>
+
+#include <cstdlib>
+#include <filesystem>
+#include <fstream>
+#include <nlohmann/json.hpp>
+#include <sstream>
+#include <string>
+
+#include "tests/support/test_support.hpp"
+
+namespace fs = std::filesystem;
+
+namespace {
+
+struct Result {
+  int code = -1;
+  std::string out, err;
+};
+
+std::string read_file(const fs::path& p) {
+  std::ifstream in(p);
+  std::stringstream s;
+  s << in.rdbuf();
+  return s.str();
+}
+
+// One folder per test process, removed at exit.
+struct ScratchDir {
+  fs::path path;
+  ScratchDir() {
+    path = fs::temp_directory_path() / ("trajcal_cli_plan_test_" + std::to_string(::getpid()));
+    fs::remove_all(path);
+    fs::create_directories(path);
+  }
+  ~ScratchDir() {
+    std::error_code ec;
+    fs::remove_all(path, ec);
+  }
+};
+
+fs::path scratch_dir() {
+  static const ScratchDir dir;
+  return dir.path;
+}
+
+Result run(const std::string& args) {
+  const fs::path out = scratch_dir() / "stdout.txt", err = scratch_dir() / "stderr.txt";
+  const std::string cmd = std::string(TRAJCAL_BINARY) + " " + args + " >" + out.string() + " 2>" +
+                          err.string() + " </dev/null";
+  const int status = std::system(cmd.c_str());
+  Result r;
+  r.code = WIFEXITED(status) ? WEXITSTATUS(status) : -1;
+  r.out = read_file(out);
+  r.err = read_file(err);
+  return r;
+}
+
+std::string write(const std::string& name, const std::string& text) {
+  const fs::path p = scratch_dir() / name;
+  fs::create_directories(p.parent_path());
+  std::ofstream(p) << text;
+  return p.string();
+}
+
+int count_lines(const std::string& s) {
+  int n = 0;
+  for (char c : s) n += c == '\n';
+  return n;
+}
+
+std::string pharmacy() {
+  return trajcal::test::examples_file("scenes/pharmacy.yaml");
+}
+
+// A quick joint-space job (both arms, ready -> home) and one whose goal is in collision (a box
+// where the left tool is in `home`).
+std::string good_job(const std::string& name) {
+  return write(name + ".yaml", "name: " + name + "\nscene: " + pharmacy() +
+                                   "\ngroup: both_arms\nstart: ready\ngoal: home\n");
+}
+
+std::string bad_job(const std::string& name) {
+  write("blocked_scene.yaml",
+        "objects:\n  - {id: block, box: [0.1, 0.1, 0.1], xyz: [0.5, 0.2, 1.3]}\n");
+  return write(name + ".yaml", "name: " + name +
+                                   "\nscene: blocked_scene.yaml\ngroup: both_arms\nstart: ready\n"
+                                   "goal: home\n");
+}
+
+void expect_bad_input(const std::string& args, const std::string& needle) {
+  SCOPED_TRACE(args);
+  const Result r = run(args);
+  EXPECT_EQ(r.code, 2);
+  EXPECT_EQ(r.out, "");
+  EXPECT_EQ(count_lines(r.err), 1) << r.err;
+  EXPECT_EQ(r.err.rfind("trajcal: error: ", 0), 0u) << r.err;
+  EXPECT_NE(r.err.find(needle), std::string::npos) << "expected '" << needle << "' in: " << r.err;
+}
+
+}  // namespace
+
+TEST(CliPlan, HelpListsPlanAndBatch) {
+  const Result r = run("--help");
+  EXPECT_EQ(r.code, 0);
+  EXPECT_NE(r.out.find("plan"), std::string::npos);
+  EXPECT_NE(r.out.find("batch"), std::string::npos);
+}
+
+TEST(CliPlan, SolvedJobPrintsSummaryAndWritesTrajectory) {
+  const std::string job = good_job("park_test");
+  const fs::path out = scratch_dir() / "plan_out";
+  const Result r = run("plan " + job + " --out " + out.string());
+  EXPECT_EQ(r.code, 0) << r.out << r.err;
+  EXPECT_NE(r.out.find("park_test: solved"), std::string::npos) << r.out;
+  EXPECT_NE(r.out.find("trajectory"), std::string::npos) << r.out;
+  EXPECT_TRUE(fs::exists(out / "park_test.csv"));
+  EXPECT_TRUE(fs::exists(out / "park_test.json"));
+  const std::string csv = read_file(out / "park_test.csv");
+  EXPECT_EQ(csv.rfind("t,left_joint1,", 0), 0u) << csv.substr(0, 80);
+}
+
+TEST(CliPlan, JsonIsExactlyOneObject) {
+  const std::string job = trajcal::test::examples_file("jobs/reach_vial.yaml");
+  const fs::path out = scratch_dir() / "plan_json";
+  const Result r = run("plan " + job + " --out " + out.string() + " --json");
+  EXPECT_EQ(r.code, 0) << r.err;
+  nlohmann::json j;
+  ASSERT_NO_THROW(j = nlohmann::json::parse(r.out)) << r.out;
+  ASSERT_TRUE(j.is_object());
+  EXPECT_EQ(j.at("status"), "solved");
+  EXPECT_EQ(j.at("name"), "reach_vial");
+  EXPECT_EQ(j.at("trajectory"), "reach_vial.csv");
+  EXPECT_GT(j.at("duration_s").get<double>(), 0.0);
+  EXPECT_TRUE(fs::exists(out / "reach_vial.csv"));
+}
+
+TEST(CliPlan, UnsolvedJobExitsOneWithoutTrajectory) {
+  const std::string job = bad_job("blocked");
+  const fs::path out = scratch_dir() / "plan_bad";
+  const Result r = run("plan " + job + " --out " + out.string());
+  EXPECT_EQ(r.code, 1) << r.out << r.err;
+  EXPECT_NE(r.out.find("invalid_goal"), std::string::npos) << r.out;
+  EXPECT_FALSE(fs::exists(out / "blocked.csv"));
+  EXPECT_TRUE(fs::exists(out / "blocked.json"));
+  const Result rj = run("plan " + job + " --out " + out.string() + " --json");
+  EXPECT_EQ(rj.code, 1);
+  nlohmann::json j;
+  ASSERT_NO_THROW(j = nlohmann::json::parse(rj.out)) << rj.out;
+  EXPECT_EQ(j.at("status"), "invalid_goal");
+}
+
+TEST(CliPlan, BadInputExitsTwo) {
+  const std::string out = (scratch_dir() / "plan_err").string();
+  const std::string typo =
+      write("typo.yaml", "start: ready\ngoal: home\nplaner: {time_limit: 1}\n");
+  expect_bad_input("plan " + typo + " --out " + out, typo + ":3: unknown key 'planer'");
+  const std::string counts = write("counts.yaml", "group: left_arm\nstart: [0, 0]\ngoal: home\n");
+  expect_bad_input("plan " + counts + " --out " + out, counts + ":2: start has 2 values");
+  expect_bad_input("plan " + (scratch_dir() / "missing.yaml").string() + " --out " + out,
+                   "no such job file");
+  expect_bad_input("plan " + typo, "--out");
+}
+
+TEST(CliPlan, BatchRunsEveryJobResumesAndSummarises) {
+  const std::string a = good_job("batch_a");
+  const std::string b = bad_job("batch_b");
+  const std::string manifest =
+      write("batch_manifest.yaml",
+            "defaults:\n  planner: {time_limit: 0.5}\n  smoothing: {velocity_scale: 0.6}\njobs:\n"
+            "  - " +
+                a + "\n  - {file: " + b + ", name: batch_b}\n  - {file: " +
+                trajcal::test::examples_file("jobs/reach_vial.yaml") + ", name: vial}\n");
+  const fs::path out = scratch_dir() / "batch_out";
+  fs::remove_all(out);
+  const Result r = run("batch " + manifest + " --out " + out.string() + " --threads 2");
+  EXPECT_EQ(r.code, 1) << r.out << r.err;  // one job failed
+  for (const char* name : {"batch_a", "batch_b", "vial"})
+    EXPECT_NE(r.out.find(name), std::string::npos) << r.out;
+  EXPECT_NE(r.out.find("invalid_goal"), std::string::npos) << r.out;
+  EXPECT_NE(r.out.find("planning ms"), std::string::npos) << r.out;
+  const std::string jsonl = read_file(out / "results.jsonl");
+  ASSERT_EQ(count_lines(jsonl), 3) << jsonl;
+  std::map<std::string, std::string> status;
+  std::stringstream lines(jsonl);
+  for (std::string line; std::getline(lines, line);) {
+    const nlohmann::json j = nlohmann::json::parse(line);
+    status[j.at("name")] = j.at("status");
+    if (j.at("status") == "solved") {
+      // The manifest's default where the job sets none (reach_vial sets its own 1.0 s).
+      EXPECT_DOUBLE_EQ(j.at("result").at("time_limit_s").get<double>(),
+                       j.at("name") == "vial" ? 1.0 : 0.5);
+      EXPECT_TRUE(fs::exists(out / "trajectories" / (j.at("name").get<std::string>() + ".csv")));
+    }
+  }
+  EXPECT_EQ(status["batch_a"], "solved");
+  EXPECT_EQ(status["vial"], "solved");
+  EXPECT_EQ(status["batch_b"], "invalid_goal");
+  EXPECT_FALSE(fs::exists(out / "trajectories" / "batch_b.csv"));
+  EXPECT_TRUE(fs::exists(out / "trajectories" / "batch_b.json"));
+
+  // Rerun: every job already has a result and is skipped; --json is one object.
+  const Result again = run("batch " + manifest + " --out " + out.string() + " --json");
+  EXPECT_EQ(again.code, 1);
+  nlohmann::json j;
+  ASSERT_NO_THROW(j = nlohmann::json::parse(again.out)) << again.out;
+  ASSERT_TRUE(j.is_object());
+  EXPECT_EQ(j.at("skipped"), 3);
+  EXPECT_EQ(j.at("completed"), 0);
+  EXPECT_EQ(j.at("succeeded"), 2);
+  EXPECT_EQ(j.at("jobs").size(), 3u);
+
+  const Result fresh =
+      run("batch " + manifest + " --out " + out.string() + " --no-resume --json --threads 1");
+  ASSERT_NO_THROW(j = nlohmann::json::parse(fresh.out)) << fresh.out;
+  EXPECT_EQ(j.at("completed"), 3);
+  EXPECT_EQ(count_lines(read_file(out / "results.jsonl")), 3);
+}
+
+TEST(CliPlan, BatchAllSolvedExitsZero) {
+  const std::string manifest = write("ok_manifest.yaml", "jobs:\n  - " + good_job("only_a") + "\n");
+  const fs::path out = scratch_dir() / "batch_ok";
+  const Result r = run("batch " + manifest + " --out " + out.string());
+  EXPECT_EQ(r.code, 0) << r.out << r.err;
+  EXPECT_NE(r.out.find("1 solved, 0 failed"), std::string::npos) << r.out;
+}
+
+TEST(CliPlan, BatchBadManifestExitsTwo) {
+  const std::string out = (scratch_dir() / "batch_err").string();
+  const std::string job = good_job("m_job");
+  const std::string typo = write("typo_manifest.yaml", "jobz:\n  - " + job + "\n");
+  expect_bad_input("batch " + typo + " --out " + out, "typo_manifest.yaml");
+  const std::string defaults =
+      write("bad_defaults.yaml", "defaults:\n  planner: {time_limt: 1}\njobs:\n  - " + job + "\n");
+  expect_bad_input("batch " + defaults + " --out " + out, "time_limt");
+  expect_bad_input("batch " + (scratch_dir() / "none.yaml").string() + " --out " + out,
+                   "none.yaml");
+}
