@@ -7,6 +7,7 @@
 #include <ompl/base/goals/GoalStates.h>
 #include <ompl/base/objectives/PathLengthOptimizationObjective.h>
 #include <ompl/base/spaces/RealVectorStateSpace.h>
+#include <ompl/datastructures/NearestNeighborsSqrtApprox.h>
 #include <ompl/geometric/PathGeometric.h>
 #include <ompl/geometric/planners/est/BiEST.h>
 #include <ompl/geometric/planners/est/EST.h>
@@ -52,6 +53,19 @@ double seconds_since(Clock::time_point t0) {
   return std::chrono::duration<double>(Clock::now() - t0).count();
 }
 
+// RRTConnect with OMPL's square-root approximate nearest neighbours instead of GNAT: on large
+// 14-D trees GNAT's exact search (one indirect distance call per visited node) dominates the
+// planner's time.
+class SqrtRRTConnect final : public og::RRTConnect {
+ public:
+  using og::RRTConnect::RRTConnect;
+  void setup() override {
+    if (!tStart_) tStart_ = std::make_shared<ompl::NearestNeighborsSqrtApprox<Motion*>>();
+    if (!tGoal_) tGoal_ = std::make_shared<ompl::NearestNeighborsSqrtApprox<Motion*>>();
+    og::RRTConnect::setup();
+  }
+};
+
 using PlannerFactory = std::function<ob::PlannerPtr(const ob::SpaceInformationPtr&)>;
 
 template <typename P>
@@ -62,6 +76,7 @@ PlannerFactory factory() {
 const std::map<std::string, PlannerFactory>& planner_table() {
   static const std::map<std::string, PlannerFactory> table = {
       {"RRTConnect", factory<og::RRTConnect>()},
+      {"RRTConnectSqrt", factory<SqrtRRTConnect>()},
       {"RRT", factory<og::RRT>()},
       {"RRTstar", factory<og::RRTstar>()},
       {"BITstar", factory<og::BITstar>()},
@@ -599,11 +614,17 @@ bool MotionPlanner::search(const Eigen::VectorXd& start, const std::vector<Eigen
   // time slice beats one long run. The last slice takes what is left.
   ob::PlannerStatus status = ob::PlannerStatus::TIMEOUT;
   double slice = params.restart_after > 0.0 ? params.restart_after : time_limit;
+  int runs_here = 0;
   while (true) {
     const double remaining = time_limit - seconds_since(t0);
     if (remaining <= 0.0) break;
     pdef->clearSolutionPaths();
-    ob::PlannerPtr planner = planner_table().at(planner_name)(ompl_->si);
+    // Later RRTConnect restarts use approximate nearest neighbours: the trees that survive the
+    // first slices are the large ones, where GNAT's exact search costs the most.
+    const std::string run_name =
+        planner_name == "RRTConnect" && runs_here >= 1 ? "RRTConnectSqrt" : planner_name;
+    ++runs_here;
+    ob::PlannerPtr planner = planner_table().at(run_name)(ompl_->si);
     if (params.range > 0.0 && planner->params().hasParam("range"))
       planner->params().setParam("range", std::to_string(params.range));
     planner->setProblemDefinition(pdef);
