@@ -241,3 +241,43 @@ TEST(CliPlan, BatchBadManifestExitsTwo) {
   expect_bad_input("batch " + (scratch_dir() / "none.yaml").string() + " --out " + out,
                    "none.yaml");
 }
+
+// `trajcal mbm` on a few shipped MotionBenchMaker problems (skipped without ../shared) and
+// `trajcal srdf` on the bundled robot.
+TEST(CliMbm, RunsShippedProblemsBesideTheBaselineAndPrintsOneJsonObject) {
+  const auto urdf = trajcal::test::shared_file("robots/baxter/baxter_spherized.urdf");
+  const auto srdf = trajcal::test::shared_file("robots/baxter/baxter.srdf");
+  const auto archive = trajcal::test::shared_file("benchmarks/mbm-baxter/problems.tar.bz2");
+  if (!urdf || !srdf || !archive)
+    GTEST_SKIP() << "needs ../shared Baxter robot and MBM problems (" << trajcal::test::shared_dir()
+                 << ")";
+  const Result r = run("mbm --robot " + *urdf + " --srdf " + *srdf + " " + *archive +
+                       " --set easy --limit 2 --time-limit 0.5 --json");
+  ASSERT_EQ(r.code, 0) << r.err;
+  const auto j = nlohmann::json::parse(r.out);  // exactly one object
+  for (const char* side : {"ours", "baseline"})
+    for (const char* key : {"solved", "total", "success_rate", "median_ms", "p95_ms", "mean_ms"})
+      EXPECT_TRUE(j[side].contains(key)) << side << "." << key;
+  EXPECT_TRUE(j.contains("speedup_median"));
+  EXPECT_EQ(j["problems"].get<int>(), 2);
+  EXPECT_EQ(j["per_problem"].size(), 2u);
+}
+
+TEST(CliMbm, BadInputExitsTwoWithOneLine) {
+  const Result missing = run("mbm --robot medarm /nonexistent/problems --no-baseline");
+  EXPECT_EQ(missing.code, 2);
+  EXPECT_NE(missing.err.find("/nonexistent/problems"), std::string::npos) << missing.err;
+  const Result empty = run("mbm --robot medarm " + scratch_dir().string() + " --no-baseline");
+  EXPECT_EQ(empty.code, 2);
+  EXPECT_NE(empty.err.find("no MotionBenchMaker problems"), std::string::npos) << empty.err;
+}
+
+TEST(CliSrdf, GeneratesDisabledPairsForABundledRobot) {
+  const fs::path out = scratch_dir() / "medarm_generated.srdf";
+  const Result r = run("srdf --robot medarm --samples 100 --out " + out.string());
+  ASSERT_EQ(r.code, 0) << r.err;
+  const std::string xml = read_file(out);
+  EXPECT_NE(xml.find("<disable_collisions"), std::string::npos);
+  EXPECT_NE(xml.find("reason=\"Adjacent\""), std::string::npos);
+  EXPECT_NE(r.err.find("disabled pairs"), std::string::npos) << r.err;
+}
