@@ -808,13 +808,13 @@ BatchSummary run_batch(const std::vector<BatchJob>& jobs, const JobFunction& job
     if (ec && !fs::is_directory(paths.results))
       throw Error("cannot create output directory '" + options.out_dir + "': " + ec.message());
 
-    std::vector<size_t> todo;
+    std::vector<size_t> pending;
     int skipped_failed = 0;
     for (size_t i : mine) {
       const auto record =
           options.resume ? read_result(paths.result_of(jobs[i]), jobs[i]) : std::optional<ojson>();
       if (!record) {
-        todo.push_back(i);
+        pending.push_back(i);
         continue;
       }
       ++summary.skipped;
@@ -828,7 +828,7 @@ BatchSummary run_batch(const std::vector<BatchJob>& jobs, const JobFunction& job
 
     int threads = options.threads == 0 ? static_cast<int>(std::thread::hardware_concurrency())
                                        : options.threads;
-    threads = std::max(1, std::min<int>(threads, static_cast<int>(todo.size())));
+    threads = std::max(1, std::min<int>(threads, static_cast<int>(pending.size())));
     progress.start(summary.skipped, skipped_failed, threads, paths.results.string());
 
     AppendFile log(paths.rank_log(summary.rank));
@@ -844,8 +844,8 @@ BatchSummary run_batch(const std::vector<BatchJob>& jobs, const JobFunction& job
       for (;;) {
         if (stop.load()) break;
         const size_t k = next.fetch_add(1);
-        if (k >= todo.size()) break;
-        const BatchJob& job = jobs[todo[k]];
+        if (k >= pending.size()) break;
+        const BatchJob& job = jobs[pending[k]];
         const auto job_start = Clock::now();
         JobOutcome outcome;
         try {
@@ -897,7 +897,7 @@ BatchSummary run_batch(const std::vector<BatchJob>& jobs, const JobFunction& job
     };
 
     std::vector<std::thread> pool;
-    if (!todo.empty()) {
+    if (!pending.empty()) {
       try {
         for (int w = 0; w < threads; ++w) {
           {

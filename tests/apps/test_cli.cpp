@@ -9,21 +9,14 @@
 #include <sstream>
 #include <string>
 
+#include "tests/support/cli_process.hpp"
+
 namespace fs = std::filesystem;
 
 namespace {
 
-struct Result {
-  int code = -1;
-  std::string out, err;
-};
-
-std::string read_file(const fs::path& p) {
-  std::ifstream in(p);
-  std::stringstream s;
-  s << in.rdbuf();
-  return s.str();
-}
+using Result = trajcal::test::CliResult;
+using trajcal::test::count_lines;
 
 fs::path scratch_dir() {
   static const fs::path dir = [] {
@@ -35,27 +28,13 @@ fs::path scratch_dir() {
 }
 
 Result run(const std::string& args) {
-  const fs::path out = scratch_dir() / "stdout.txt", err = scratch_dir() / "stderr.txt";
-  const std::string cmd = std::string(TRAJCAL_BINARY) + " " + args + " >" + out.string() + " 2>" +
-                          err.string() + " </dev/null";
-  const int status = std::system(cmd.c_str());
-  Result r;
-  r.code = WIFEXITED(status) ? WEXITSTATUS(status) : -1;
-  r.out = read_file(out);
-  r.err = read_file(err);
-  return r;
+  return trajcal::test::run_cli(TRAJCAL_BINARY, args, scratch_dir());
 }
 
 fs::path write(const std::string& name, const std::string& text) {
   const fs::path p = scratch_dir() / name;
   std::ofstream(p) << text;
   return p;
-}
-
-int count_lines(const std::string& s) {
-  int n = 0;
-  for (char c : s) n += c == '\n';
-  return n;
 }
 
 // The bad-input contract: exit 2, nothing on stdout, exactly one error line naming `needle`.

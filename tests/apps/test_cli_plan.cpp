@@ -14,20 +14,17 @@
 
 #include "tests/support/test_support.hpp"
 
+#include "tests/support/cli_process.hpp"
+
 namespace fs = std::filesystem;
 
 namespace {
 
-struct Result {
-  int code = -1;
-  std::string out, err;
-};
+using Result = trajcal::test::CliResult;
+using trajcal::test::count_lines;
 
 std::string read_file(const fs::path& p) {
-  std::ifstream in(p);
-  std::stringstream s;
-  s << in.rdbuf();
-  return s.str();
+  return trajcal::test::read_text_file(p);
 }
 
 // One folder per test process, removed at exit.
@@ -50,15 +47,7 @@ fs::path scratch_dir() {
 }
 
 Result run(const std::string& args) {
-  const fs::path out = scratch_dir() / "stdout.txt", err = scratch_dir() / "stderr.txt";
-  const std::string cmd = std::string(TRAJCAL_BINARY) + " " + args + " >" + out.string() + " 2>" +
-                          err.string() + " </dev/null";
-  const int status = std::system(cmd.c_str());
-  Result r;
-  r.code = WIFEXITED(status) ? WEXITSTATUS(status) : -1;
-  r.out = read_file(out);
-  r.err = read_file(err);
-  return r;
+  return trajcal::test::run_cli(TRAJCAL_BINARY, args, scratch_dir());
 }
 
 std::string write(const std::string& name, const std::string& text) {
@@ -66,12 +55,6 @@ std::string write(const std::string& name, const std::string& text) {
   fs::create_directories(p.parent_path());
   std::ofstream(p) << text;
   return p.string();
-}
-
-int count_lines(const std::string& s) {
-  int n = 0;
-  for (char c : s) n += c == '\n';
-  return n;
 }
 
 std::string pharmacy() {
