@@ -10,6 +10,10 @@
 #include <numeric>
 #include <regex>
 
+#include <fcntl.h>
+#include <sys/wait.h>
+#include <unistd.h>
+
 #include "apps/cli_common.hpp"
 #include "apps/commands.hpp"
 #include "benches/baselines/moveit_fcl_baseline.hpp"
@@ -53,13 +57,31 @@ struct TempTree {
   }
 };
 
+// tar -xf ARCHIVE -C DIR, without a shell (paths are passed as arguments, never parsed).
 std::string unpack(const std::string& archive, TempTree& tmp) {
-  char pattern[] = "/tmp/trajcal-mbm-XXXXXX";
-  if (!mkdtemp(pattern)) throw Error("cannot create a temporary directory to unpack " + archive);
-  tmp.path = pattern;
-  const std::string cmd = "tar -xf '" + archive + "' -C '" + tmp.path.string() + "' 2>&1";
-  if (std::system(cmd.c_str()) != 0) throw Error(archive + ": cannot unpack (tar failed)");
-  return tmp.path.string();
+  const std::string base = (fs::temp_directory_path() / "trajcal-mbm-XXXXXX").string();
+  std::vector<char> pattern(base.begin(), base.end());
+  pattern.push_back('\0');
+  if (!mkdtemp(pattern.data()))
+    throw Error("cannot create a temporary directory to unpack " + archive);
+  tmp.path = pattern.data();
+  const std::string dir = tmp.path.string();
+  const pid_t pid = fork();
+  if (pid < 0) throw Error(archive + ": cannot start tar");
+  if (pid == 0) {
+    const int devnull = open("/dev/null", O_WRONLY);
+    if (devnull >= 0) dup2(devnull, STDERR_FILENO);  // our one-line error replaces tar's
+    const char* argv[] = {"tar", "-xf", archive.c_str(), "-C", dir.c_str(), nullptr};
+    execvp("tar", const_cast<char* const*>(argv));
+    _exit(127);
+  }
+  int status = 0;
+  if (waitpid(pid, &status, 0) < 0 || !WIFEXITED(status) || WEXITSTATUS(status) != 0)
+    throw Error(archive + ": cannot unpack (tar failed" +
+                (WIFEXITED(status) && WEXITSTATUS(status) == 127 ? std::string(": tar not found")
+                                                                 : std::string()) +
+                ")");
+  return dir;
 }
 
 std::vector<ProblemFiles> find_problems(const std::string& root, const std::string& set_filter) {

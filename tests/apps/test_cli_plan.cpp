@@ -253,6 +253,11 @@ TEST(CliMbm, BadInputExitsTwoWithOneLine) {
   const Result empty = run("mbm --robot medarm " + scratch_dir().string() + " --no-baseline");
   EXPECT_EQ(empty.code, 2);
   EXPECT_NE(empty.err.find("no MotionBenchMaker problems"), std::string::npos) << empty.err;
+  const std::string garbage = write("garbage/problems.tar.bz2", "not an archive\n");
+  const Result bad = run("mbm --robot medarm " + garbage + " --no-baseline");
+  EXPECT_EQ(bad.code, 2);
+  EXPECT_EQ(count_lines(bad.err), 1) << bad.err;
+  EXPECT_NE(bad.err.find("cannot unpack"), std::string::npos) << bad.err;
 }
 
 TEST(CliSrdf, GeneratesDisabledPairsForABundledRobot) {
