@@ -70,6 +70,12 @@ int run_batch_command(const BatchCliOptions& o) {
     while (std::getline(in, line))
       if (!line.empty()) rows.push_back(nlohmann::json::parse(line));
   }
+  // Under MPI every rank has run its share; rank 0 alone reports the merged batch.
+  if (summary.ranks > 1 && summary.scale_out.find("mpi") != std::string::npos && summary.rank != 0)
+    return summary.failed == 0 ? 0 : 1;
+  int merged_solved = 0;
+  for (const auto& r : rows) merged_solved += r.value("status", std::string()) == "solved";
+  const int merged_failed = static_cast<int>(rows.size()) - merged_solved;
   if (o.json) {
     nlohmann::json jobs = nlohmann::json::array();
     for (const auto& r : rows) jobs.push_back(r);
@@ -103,10 +109,11 @@ int run_batch_command(const BatchCliOptions& o) {
     if (status != "solved") std::printf("  %s\n", r.value("message", std::string()).c_str());
   }
   std::printf(
-      "\nbatch: %d jobs, %d solved, %d failed (%d run now, %d resumed), %.2f s wall on %d "
-      "threads\n",
-      summary.total, summary.succeeded, summary.failed, summary.completed, summary.skipped,
-      summary.wall_s, threads);
+      "\nbatch: %d jobs, %zu in the results, %d solved, %d failed (this %s: %d run now, %d "
+      "resumed, %.2f s wall on %d threads)\n",
+      summary.total, rows.size(), merged_solved, merged_failed,
+      summary.ranks > 1 ? ("rank of " + std::to_string(summary.ranks)).c_str() : "run",
+      summary.completed, summary.skipped, summary.wall_s, threads);
   std::printf("  trajectories: %s/\n  results: %s, %s\n", trajectories.string().c_str(),
               summary.results_jsonl.c_str(), summary.summary_csv.c_str());
   return summary.failed == 0 ? 0 : 1;

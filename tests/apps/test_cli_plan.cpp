@@ -9,6 +9,7 @@
 #include <filesystem>
 #include <fstream>
 #include <nlohmann/json.hpp>
+#include <set>
 #include <sstream>
 #include <string>
 
@@ -268,4 +269,28 @@ TEST(CliSrdf, GeneratesDisabledPairsForABundledRobot) {
   EXPECT_NE(xml.find("<disable_collisions"), std::string::npos);
   EXPECT_NE(xml.find("reason=\"Adjacent\""), std::string::npos);
   EXPECT_NE(r.err.find("disabled pairs"), std::string::npos) << r.err;
+}
+
+// The same `trajcal batch` command under a two-rank mpirun splits the jobs and merges them.
+TEST(CliBatch, UnderMpirunTheRanksShareTheJobsAndOneMergeHasThemAll) {
+  if (std::system("command -v mpirun >/dev/null 2>&1") != 0) GTEST_SKIP() << "mpirun not on PATH";
+  const fs::path out = scratch_dir() / "mpi_demo";
+  const std::string manifest = trajcal::test::examples_file("jobs/demo.yaml");
+  const std::string cmd = "timeout 120 mpirun --oversubscribe --allow-run-as-root -np 2 " +
+                          std::string(TRAJCAL_BINARY) + " batch " + manifest + " --out " +
+                          out.string() + " >/dev/null 2>&1 </dev/null";
+  ASSERT_EQ(std::system(cmd.c_str()), 0);
+  const std::string jsonl = read_file(out / "results.jsonl");
+  ASSERT_EQ(count_lines(jsonl), 7) << jsonl;
+  std::set<int> ranks;
+  std::set<std::string> names;
+  std::istringstream lines(jsonl);
+  for (std::string line; std::getline(lines, line);) {
+    const auto j = nlohmann::json::parse(line);
+    ranks.insert(j["rank"].get<int>());
+    names.insert(j["name"].get<std::string>());
+    EXPECT_EQ(j["status"], "solved") << line;
+  }
+  EXPECT_EQ(ranks, (std::set<int>{0, 1}));
+  EXPECT_EQ(names.size(), 7u);  // every job exactly once
 }
