@@ -21,6 +21,7 @@
 #include "problems/error.hpp"
 #include "problems/ik_problem.hpp"
 #include "problems/pose_text.hpp"
+#include "problems/yaml_location.hpp"
 #include "solvers/ik_solver.hpp"
 
 namespace fs = std::filesystem;
@@ -47,11 +48,7 @@ class JobFile {
  public:
   explicit JobFile(std::string path) : path_(std::move(path)) {}
   const std::string& path() const { return path_; }
-  std::string at(const YAML::Node& node) const {
-    if (!node.IsDefined()) return path_;
-    const YAML::Mark mark = node.Mark();
-    return mark.line < 0 ? path_ : path_ + ":" + std::to_string(mark.line + 1);
-  }
+  std::string at(const YAML::Node& node) const { return yaml_location(path_, node); }
   [[noreturn]] void fail(const YAML::Node& node, const std::string& what) const {
     throw Error(at(node) + ": " + what);
   }

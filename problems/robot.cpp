@@ -11,6 +11,7 @@
 #include "problems/dh.hpp"
 #include "problems/error.hpp"
 #include "problems/urdf_loader.hpp"
+#include "problems/yaml_location.hpp"
 
 namespace fs = std::filesystem;
 
@@ -162,11 +163,7 @@ namespace {
 
 struct YamlFile {
   std::string path;
-  std::string where(const YAML::Node& node) const {
-    const YAML::Mark mark = node.Mark();
-    if (mark.line < 0) return path;
-    return path + ":" + std::to_string(mark.line + 1);
-  }
+  std::string where(const YAML::Node& node) const { return yaml_location(path, node); }
 };
 
 void check_keys(const YamlFile& file, const YAML::Node& map, const std::string& what,

@@ -15,6 +15,7 @@
 #include <sstream>
 
 #include "problems/error.hpp"
+#include "problems/yaml_location.hpp"
 
 namespace trajcal {
 
@@ -245,11 +246,7 @@ class Yaml {
   const std::string& path() const { return path_; }
   const YAML::Node& root() const { return root_; }
 
-  std::string at(const YAML::Node& node) const {
-    if (!node.IsDefined()) return path_;
-    const YAML::Mark mark = node.Mark();
-    return mark.line < 0 ? path_ : path_ + ":" + std::to_string(mark.line + 1);
-  }
+  std::string at(const YAML::Node& node) const { return yaml_location(path_, node); }
 
   [[noreturn]] void fail(const YAML::Node& node, const std::string& what) const {
     throw Error(at(node) + ": " + what);

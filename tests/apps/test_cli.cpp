@@ -40,12 +40,7 @@ fs::path write(const std::string& name, const std::string& text) {
 // The bad-input contract: exit 2, nothing on stdout, exactly one error line naming `needle`.
 void expect_bad_input(const std::string& args, const std::string& needle) {
   SCOPED_TRACE(args);
-  const Result r = run(args);
-  EXPECT_EQ(r.code, 2);
-  EXPECT_EQ(r.out, "");
-  EXPECT_EQ(count_lines(r.err), 1) << r.err;
-  EXPECT_EQ(r.err.rfind("trajcal: error: ", 0), 0u) << r.err;
-  EXPECT_NE(r.err.find(needle), std::string::npos) << "expected '" << needle << "' in: " << r.err;
+  trajcal::test::expect_bad_input_result(run(args), needle);
 }
 
 const char* kMedarmHome = "0 0 0 0 0 0 0 0 0 0 0 0 0 0 0";

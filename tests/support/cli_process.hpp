@@ -1,6 +1,7 @@
 #pragma once
 // Runs the trajcal program as a child process for the end-to-end CLI tests: exit code, stdout
 // and stderr, with stdin closed.
+#include <gtest/gtest.h>
 #include <sys/wait.h>
 
 #include <cstdlib>
@@ -41,6 +42,16 @@ inline int count_lines(const std::string& s) {
   int n = 0;
   for (char c : s) n += c == '\n';
   return n;
+}
+
+// The bad-input contract of every command: exit 2, nothing on stdout, exactly one error line
+// "trajcal: error: ..." naming `needle`.
+inline void expect_bad_input_result(const CliResult& r, const std::string& needle) {
+  EXPECT_EQ(r.code, 2);
+  EXPECT_EQ(r.out, "");
+  EXPECT_EQ(count_lines(r.err), 1) << r.err;
+  EXPECT_EQ(r.err.rfind("trajcal: error: ", 0), 0u) << r.err;
+  EXPECT_NE(r.err.find(needle), std::string::npos) << "expected '" << needle << "' in: " << r.err;
 }
 
 }  // namespace trajcal::test
