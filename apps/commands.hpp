@@ -16,5 +16,6 @@ Runner register_mbm(CLI::App& app);
 Runner register_plan(CLI::App& app);
 Runner register_batch(CLI::App& app);
 Runner register_srdf(CLI::App& app);
+Runner register_pcr(CLI::App& app);
 
 }  // namespace trajcal::cli

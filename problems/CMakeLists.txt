@@ -6,6 +6,8 @@ add_library(trajcal_problems
   dh.cpp
   srdf.cpp
   pcr_params.cpp
+  pcr_model.cpp
+  pcr_motor.cpp
   robot.cpp
   configuration.cpp
   ik_problem.cpp

@@ -30,6 +30,8 @@ set(TRAJCAL_PROBLEM_TESTS
   test_robot          # robot lookup, robot YAML, loader error messages
   test_configuration  # parse_vector / check_configuration
   test_pcr_params     # PCR presets and validation
+  test_pcr_model      # CC kinematics of the parallel continuum robot
+  test_pcr_motor      # motor + gearbox + tendon transmission model of the PCR
   test_no_alloc       # counting operator new/delete + malloc: hot loops allocate nothing
 )
 foreach(test IN LISTS TRAJCAL_PROBLEM_TESTS)
@@ -73,7 +75,9 @@ if(TARGET planners_test_collision)
 endif()
 
 # Binaries that count allocations get the counting operator new / malloc replacements.
-foreach(test problems_test_no_alloc planners_test_nurbs_no_alloc planners_test_feedrate)
+foreach(test problems_test_no_alloc planners_test_nurbs_no_alloc planners_test_feedrate
+             problems_test_pcr_model problems_test_pcr_motor planners_test_pcr_control
+             solvers_test_pcr_rod planners_test_pcr_sim)
   if(TARGET ${test})
     target_sources(${test} PRIVATE ${CMAKE_CURRENT_SOURCE_DIR}/support/allocation_counter.cpp)
   endif()
