@@ -58,6 +58,8 @@ bench: build
 	  $(TRAJCAL) ik-bench --robot $(YUMI) --chain yumi_body:yumi_link_7_r --samples $(BENCH_SAMPLES) --seed-mode random; \
 	else echo "bench: $(YUMI) not found; skipping YuMi"; fi
 	$(TRAJCAL) ik-bench --robot medarm --dual --samples 1000 --solvers ceres,ipopt
+	$(BUILD_DIR)/benches/bench_pcr
+	$(TRAJCAL) pcr track --robot pcr --traj all --controller cc,pid,model --log $(BUILD_DIR)/pcr_logs
 	$(BUILD_DIR)/benches/bench_collision
 	@if [ -f $(MBM_PROBLEMS) ]; then \
 	  $(MBM) --no-baseline && \

@@ -37,7 +37,7 @@ struct PcrOptions {
   std::string traj = "all";
   std::string controllers = "cc,pid,model";
   std::string log_dir;
-  double friction = 0.2;
+  double friction = 0.05;
   double deadband = 0.0;
   double noise = 0.0005;
   double tracker_rate = 40.0;
@@ -53,7 +53,7 @@ PcrArmVector arm_vector(const std::string& text, const char* option, int arms) {
                 "arm), got " + std::to_string(v.size()));
   for (int i = 0; i < v.size(); ++i)
     if (!std::isfinite(v[i]))
-      throw Error(std::string(option) + ": value " + std::to_string(i + 1) + " is not finite");
+      throw Error(std::string(option) + ": the value of arm " + std::to_string(i) + " is not finite");
   return v;
 }
 
@@ -79,33 +79,25 @@ int run_ik(const PcrOptions& o) {
   if (!o.bend.empty()) options.bend_signs = arm_vector(o.bend, "--bend", model.num_arms());
   const Eigen::Vector2d target(o.x, o.y);
   const PcrIkResult r = solve_pcr_cc_ik(model, target, options);
+  if (!r.success()) throw Error(r.message);
   if (o.json) {
     nlohmann::json j = {{"robot", model.params().name},
                         {"target_m", {o.x, o.y}},
                         {"status", to_string(r.status)},
                         {"iterations", r.iterations},
-                        {"time_us", r.time_us}};
-    if (r.success()) {
-      j["curvature_per_m"] = arm_json(r.kappa);
-      j["motor_angle_rad"] = arm_json(r.motor_angles);
-      j["residual"] = arm_json(r.residual);
-    } else {
-      j["message"] = r.message;
-      j["failing_arm"] = r.failing_arm;
-    }
+                        {"time_us", r.time_us},
+                        {"curvature_per_m", arm_json(r.kappa)},
+                        {"motor_angle_rad", arm_json(r.motor_angles)},
+                        {"residual", arm_json(r.residual)}};
     std::cout << j.dump(2) << "\n";
-  } else if (r.success()) {
+  } else {
     std::printf("robot %s, target (%s, %s) m: CC inverse kinematics %s (%d iterations, %.1f us)\n",
                 model.params().name.c_str(), format_number(o.x, 4).c_str(),
                 format_number(o.y, 4).c_str(), to_string(r.status), r.iterations, r.time_us);
     std::printf("  arm  curvature [1/m]  motor angle [rad]  |h|\n");
     for (int i = 0; i < model.num_arms(); ++i)
-      std::printf("  %-3d  %15.9f  %17.6f  %.1e\n", i + 1, r.kappa[i], r.motor_angles[i],
+      std::printf("  %-3d  %15.9f  %17.6f  %.1e\n", i, r.kappa[i], r.motor_angles[i],
                   std::abs(r.residual[i]));
-  }
-  if (!r.success()) {
-    if (!o.json) std::cerr << "trajcal: error: " << r.message << "\n";
-    return kExitBadInput;
   }
   return 0;
 }
@@ -115,7 +107,7 @@ int run_fk(const PcrOptions& o) {
   const PcrArmVector q = arm_vector(o.q, "--q", model.num_arms());
   for (int i = 0; i < q.size(); ++i)
     if (std::abs(q[i]) > model.max_motor_angle())
-      throw Error("--q: motor angle " + std::to_string(i + 1) + " = " + format_number(q[i]) +
+      throw Error("--q: motor angle of arm " + std::to_string(i) + " = " + format_number(q[i]) +
                   " rad is beyond +-" + format_number(model.max_motor_angle()) +
                   " rad (max curvature " + format_number(model.params().max_curvature) + " 1/m)");
   Eigen::Vector2d ee;
@@ -166,7 +158,7 @@ int run_fk(const PcrOptions& o) {
     std::printf("robot %s, %s model%s\n", model.params().name.c_str(), o.model.c_str(),
                 detail.c_str());
     for (int i = 0; i < q.size(); ++i)
-      std::printf("  arm %d: motor angle %s rad, curvature %s 1/m\n", i + 1,
+      std::printf("  arm %d: motor angle %s rad, curvature %s 1/m\n", i,
                   format_number(q[i]).c_str(), format_number(kappa[i]).c_str());
     std::printf("  end effector (%s, %s) m\n", format_number(ee.x(), 6).c_str(),
                 format_number(ee.y(), 6).c_str());

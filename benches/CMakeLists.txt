@@ -16,3 +16,6 @@ target_link_libraries(bench_trajectory PRIVATE trajcal::planners benchmark::benc
 add_executable(bench_collision bench_collision.cpp)
 target_link_libraries(bench_collision PRIVATE trajcal_moveit_baseline trajcal_test_support
                       benchmark::benchmark)
+
+add_executable(bench_pcr bench_pcr.cpp)
+target_link_libraries(bench_pcr PRIVATE trajcal::planners benchmark::benchmark)

@@ -53,6 +53,7 @@ PcrModelBasedController::PcrModelBasedController(const PcrModel& model,
 void PcrModelBasedController::reset(const PcrArmVector& motor_angles, const Eigen::Vector2d& ee) {
   integral_.setZero();
   target_ = ee;
+  target_velocity_.setZero();
   time_since_reading_ = 0.0;
   result_.position = motor_angles;
   result_.velocity.setZero(model_.num_arms());
@@ -85,11 +86,22 @@ const PcrModelBasedResult& PcrModelBasedController::update(const Eigen::Vector2d
   const Eigen::Vector2d wanted = goal + params_.kp * (goal - ee) + params_.ki * integral_;
   const Eigen::Vector2d step = wanted - target_;
   const double max_step = params_.max_target_speed * dt;
-  target_ += step.norm() > max_step ? (step * (max_step / step.norm())).eval() : step;
+  const Eigen::Vector2d moved =
+      step.norm() > max_step ? (step * (max_step / step.norm())).eval() : step;
+  target_ += moved;
+  // Low-pass the target's velocity (tracker noise makes the raw difference jittery).
+  const double alpha = std::min(1.0, dt / 0.05);
+  target_velocity_ += alpha * (moved / dt - target_velocity_);
 
+  PcrRodLoads loads = params_.assumed_loads;
+  if (params_.friction_force > 0) {
+    const double speed = target_velocity_.norm();
+    loads.ee_force -= params_.friction_force * target_velocity_ /
+                      std::sqrt(speed * speed + params_.friction_speed * params_.friction_speed);
+  }
   const Clock::time_point start = Clock::now();
   PcrArmVector q = result_.position;
-  const PcrRodResult ik = rod_.solve_inverse(target_, params_.assumed_loads, &q);
+  const PcrRodResult ik = rod_.solve_inverse(target_, loads, &q);
   result_.ik_time_us = microseconds_since(start);
   result_.ik_failed = !ik.success();
   result_.target = target_;
@@ -177,8 +189,11 @@ class Simulation {
       plants_.emplace_back(motor, 0.0);
       motor_control_.emplace_back(p_.motor_control);
     }
-    if (p_.controller == PcrControllerKind::ModelBased)
-      model_control_ = std::make_unique<PcrModelBasedController>(model, p_.model);
+    if (p_.controller == PcrControllerKind::ModelBased) {
+      PcrModelBasedParameters control = p_.model;
+      if (control.friction_force < 0) control.friction_force = p_.plant.friction_force;
+      model_control_ = std::make_unique<PcrModelBasedController>(model, control);
+    }
     tracker_every_ = std::max(1L, std::lround(1.0 / (p_.tracker.rate * p_.control_period)));
     log_every_ = std::max(1L, std::lround(1.0 / (p_.log_rate * p_.control_period)));
     tension_.setZero(n_);
@@ -308,18 +323,10 @@ class Simulation {
     // 6. Equilibrium of the arms.
     PcrRodLoads loads;
     if (p_.plant.friction_force > 0) {
+      // Backward-Euler friction: its velocity is this step's EE motion (see PcrRodLoads::dt).
       loads.friction_force = p_.plant.friction_force;
-      // EE velocity from the motors' motion through the rod model's Jacobian (explicit in the
-      // motor state: the quasi-static friction then cannot feed back on itself).
-      PcrEeJacobian J;
-      if (rod_.ee_jacobian(&J)) {
-        PcrArmVector v(n_);
-        for (int i = 0; i < n_; ++i) {
-          const double tendon = rm * plants_[i].angle() / G;
-          v[i] = (std::abs(tendon) > half_band || half_band == 0.0) ? plants_[i].velocity() : 0.0;
-        }
-        loads.ee_velocity = J * v;
-      }
+      loads.dt = dt;
+      loads.previous_ee = ee_;
     }
     const PcrRodResult r = rod_.solve(effective_, loads);
     plant_us_ += r.time_us;

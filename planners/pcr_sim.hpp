@@ -33,7 +33,7 @@ namespace trajcal {
 struct PcrModelBasedParameters {
   // Task-space correction of the rod-IK target from the tracker's error e = goal - ee:
   // target = goal + kp e + ki int e dt (the integral removes friction and model error).
-  double kp = 0.3;
+  double kp = 0.0;
   double ki = 6.0;                 // [1/s]
   double integral_limit = 0.03;    // |ki int e| <= limit [m]
   double max_target_speed = 0.25;  // the commanded target moves at most this fast [m/s]
@@ -47,7 +47,12 @@ struct PcrModelBasedParameters {
     o.residual_tol = 1e-9;
     return o;
   }();
-  PcrRodLoads assumed_loads;  // what the controller's model assumes (default: none)
+  PcrRodLoads assumed_loads;  // a known constant EE load the controller's model includes
+  // Friction feed-forward: the EE friction mu N [N] the controller expects (from calibration;
+  // < 0: use the simulated plant's value, 0: none). The IK then includes the friction force
+  // opposing the target's motion, -mu N v / sqrt(|v|^2 + friction_speed^2).
+  double friction_force = -1.0;
+  double friction_speed = 0.01;  // [m/s]
 };
 
 struct PcrModelBasedResult {
@@ -78,6 +83,7 @@ class PcrModelBasedController {
   PcrModelBasedResult result_;
   Eigen::Vector2d integral_ = Eigen::Vector2d::Zero();
   Eigen::Vector2d target_ = Eigen::Vector2d::Zero();
+  Eigen::Vector2d target_velocity_ = Eigen::Vector2d::Zero();
   double time_since_reading_ = 0.0;
   bool initialised_ = false;
 };
@@ -98,7 +104,10 @@ struct PcrTrackerParameters {
 
 struct PcrPlantParameters {
   PcrMotorParameters motor;     // gear ratio and spindle radius are taken from the robot
-  double friction_force = 0.2;  // Coulomb friction of the EE on the table, mu N [N] (0 = none)
+  // Coulomb friction of the EE puck on the table, mu N [N] (0 = none): ~20 g at mu ~ 0.25. Keep
+  // it near or below EI / l^2 (0.065 N for pcr): beyond, the loaded arms have several
+  // equilibria (buckled branches) and the quasi-static model may jump between them.
+  double friction_force = 0.05;
   double tendon_deadband = 0.0;  // total width of the tendons' slack band [m]
   PcrRodOptions rod = [] {
     PcrRodOptions o;

@@ -8,6 +8,7 @@ add_library(trajcal_problems
   pcr_params.cpp
   pcr_model.cpp
   pcr_motor.cpp
+  dynamics.cpp
   robot.cpp
   configuration.cpp
   ik_problem.cpp

@@ -32,6 +32,7 @@ set(TRAJCAL_PROBLEM_TESTS
   test_pcr_params     # PCR presets and validation
   test_pcr_model      # CC kinematics of the parallel continuum robot
   test_pcr_motor      # motor + gearbox + tendon transmission model of the PCR
+  test_dynamics       # RNEA / CRBA / Coriolis / gravity vs KDL, properties, energy
   test_no_alloc       # counting operator new/delete + malloc: hot loops allocate nothing
 )
 foreach(test IN LISTS TRAJCAL_PROBLEM_TESTS)
@@ -43,6 +44,11 @@ if(TARGET trajcal AND EXISTS ${CMAKE_CURRENT_SOURCE_DIR}/apps/test_cli.cpp)
   trajcal_add_test(apps_test_cli apps/test_cli.cpp LIBS nlohmann_json::nlohmann_json)
   target_compile_definitions(apps_test_cli PRIVATE TRAJCAL_BINARY="$<TARGET_FILE:trajcal>")
   add_dependencies(apps_test_cli trajcal)
+endif()
+if(TARGET trajcal AND EXISTS ${CMAKE_CURRENT_SOURCE_DIR}/apps/test_cli_pcr.cpp)
+  trajcal_add_test(apps_test_cli_pcr apps/test_cli_pcr.cpp LIBS nlohmann_json::nlohmann_json)
+  target_compile_definitions(apps_test_cli_pcr PRIVATE TRAJCAL_BINARY="$<TARGET_FILE:trajcal>")
+  add_dependencies(apps_test_cli_pcr trajcal)
 endif()
 if(TARGET trajcal AND EXISTS ${CMAKE_CURRENT_SOURCE_DIR}/apps/test_cli_plan.cpp)
   trajcal_add_test(apps_test_cli_plan apps/test_cli_plan.cpp LIBS nlohmann_json::nlohmann_json)
@@ -77,7 +83,8 @@ endif()
 # Binaries that count allocations get the counting operator new / malloc replacements.
 foreach(test problems_test_no_alloc planners_test_nurbs_no_alloc planners_test_feedrate
              problems_test_pcr_model problems_test_pcr_motor planners_test_pcr_control
-             solvers_test_pcr_rod planners_test_pcr_sim)
+             solvers_test_pcr_rod planners_test_pcr_sim
+             problems_test_dynamics solvers_test_momentum_observer)
   if(TARGET ${test})
     target_sources(${test} PRIVATE ${CMAKE_CURRENT_SOURCE_DIR}/support/allocation_counter.cpp)
   endif()

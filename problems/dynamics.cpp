@@ -1,0 +1,2 @@
+// Implemented with the observer issue (see dynamics.hpp).
+#include "problems/dynamics.hpp"
