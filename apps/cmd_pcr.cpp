@@ -44,6 +44,7 @@ struct PcrOptions {
   double period = 0.2;
   int repetitions = 10;
   std::uint64_t seed = 1;
+  std::string rod_integrator = "rk4";
 };
 
 PcrArmVector arm_vector(const std::string& text, const char* option, int arms) {
@@ -217,6 +218,14 @@ int run_track(const PcrOptions& o) {
   params.tracker.noise = o.noise;
   params.tracker.rate = o.tracker_rate;
   params.tracker.seed = o.seed;
+  if (o.rod_integrator == "cvode") {
+    params.plant.rod.integrator = PcrRodOptions::Integrator::Cvode;
+    params.plant.rod.rel_tol = 1e-8;
+    params.plant.rod.abs_tol = 1e-10;
+    params.plant.rod.residual_tol = 1e-8;
+  } else if (o.rod_integrator != "rk4") {
+    throw Error("--rod-integrator: expected rk4 or cvode, got '" + o.rod_integrator + "'");
+  }
 
   nlohmann::json runs = nlohmann::json::array();
   std::vector<PcrTrackResult> results;
@@ -346,6 +355,10 @@ Runner register_pcr(CLI::App& app) {
   track->add_option("--repetitions", o->repetitions, "repetition task: home -> target count")
       ->capture_default_str();
   track->add_option("--seed", o->seed, "tracker noise seed")->capture_default_str();
+  track->add_option("--rod-integrator", o->rod_integrator,
+                    "the simulated robot's rod ODEs: rk4 (fixed step, 100 per arm) or cvode "
+                    "(SUNDIALS, rel. tol. 1e-8; ~10x slower)")
+      ->capture_default_str();
   return [o, ik, fk, track] {
     if (ik->parsed()) return run_ik(*o);
     if (fk->parsed()) return run_fk(*o);

@@ -25,15 +25,6 @@ std::string format_point(const Eigen::Vector2d& p) {
   return buf;
 }
 
-// Dead zone of half-width h: the tendons of an elastic arm stay taut on the side the arm is
-// bent to (its elasticity pulls on them), so their slack shows up as a band around straight,
-// where neither tendon carries load, not as hysteresis.
-double dead_zone(double x, double half_width) {
-  if (x > half_width) return x - half_width;
-  if (x < -half_width) return x + half_width;
-  return 0.0;
-}
-
 }  // namespace
 
 // --- PcrModelBasedController ------------------------------------------------------------------
@@ -184,7 +175,7 @@ class Simulation {
     PcrMotorParameters motor = p_.plant.motor;
     motor.gear_ratio = model.params().gear_ratio;
     motor.spindle_radius = model.params().spindle_radius;
-    motor.tendon_deadband = 0.0;  // the dead zone is applied here (see dead_zone)
+    motor.tendon_deadband = p_.plant.tendon_deadband;
     for (int i = 0; i < n_; ++i) {
       plants_.emplace_back(motor, 0.0);
       motor_control_.emplace_back(p_.motor_control);
@@ -306,19 +297,15 @@ class Simulation {
     }
     last_control_ = out.control;
     // 4-5. Motor loops and plants. The load is the tendon tension of the last equilibrium.
-    const double half_band = 0.5 * p_.plant.tendon_deadband;
-    const double rm = model_.params().spindle_radius, G = model_.params().gear_ratio;
+    const double rm = model_.params().spindle_radius;
     for (int i = 0; i < n_; ++i) {
       sp.position = setpoint_position_[i];
       sp.velocity = setpoint_velocity_[i];
       const double current =
           motor_control_[i].update(sp, plants_[i].measured_position(), plants_[i].velocity(), dt);
-      const double tendon = rm * plants_[i].angle() / G;
-      const bool taut = std::abs(tendon) > half_band || half_band == 0.0;
-      plants_[i].step(current, taut ? tension_[i] * rm : 0.0, dt);
-      effective_[i] = G / rm * dead_zone(rm * plants_[i].angle() / G, half_band);
-      effective_[i] =
-          std::clamp(effective_[i], -model_.max_motor_angle(), model_.max_motor_angle());
+      plants_[i].step(current, plants_[i].tendon_engaged() ? tension_[i] * rm : 0.0, dt);
+      effective_[i] = std::clamp(plants_[i].effective_motor_angle(), -model_.max_motor_angle(),
+                                 model_.max_motor_angle());
     }
     // 6. Equilibrium of the arms.
     PcrRodLoads loads;

@@ -107,8 +107,21 @@ double PcrMotorPlant::measured_position() const {
   return std::round(q_ / resolution) * resolution;
 }
 
+double PcrMotorPlant::tendon_displacement() const {
+  if (params_.tendon_slack == PcrMotorParameters::TendonSlack::Play) return play_.output();
+  const double x = params_.spindle_radius * q_ / params_.gear_ratio;
+  const double h = 0.5 * params_.tendon_deadband;
+  return x > h ? x - h : (x < -h ? x + h : 0.0);
+}
+
+bool PcrMotorPlant::tendon_engaged() const {
+  if (params_.tendon_slack == PcrMotorParameters::TendonSlack::Play) return play_.engaged();
+  return params_.tendon_deadband == 0.0 ||
+         std::abs(params_.spindle_radius * q_ / params_.gear_ratio) > 0.5 * params_.tendon_deadband;
+}
+
 double PcrMotorPlant::effective_motor_angle() const {
-  return play_.output() * params_.gear_ratio / params_.spindle_radius;
+  return tendon_displacement() * params_.gear_ratio / params_.spindle_radius;
 }
 
 }  // namespace trajcal

@@ -36,7 +36,13 @@ struct PcrMotorParameters {
   double spindle_radius = 0.011;      // r_m [m]
   double current_limit = 2.5;         // |i| <= limit [A]
   int encoder_counts_per_rev = 4096;  // measured position resolution; 0 = exact
-  double tendon_deadband = 0.0;       // total width of the tendon play [m]; 0 = none
+  double tendon_deadband = 0.0;         // total width of the tendon slack band [m]; 0 = none
+  // How the slack shows: DeadZone — the elastic arm keeps the tendon on its bent side taut, so
+  // the slack is a band around straight where neither tendon pulls (tendon displacement
+  // dz(r_m q / G, w/2)); Play — backlash with memory (the PlayOperator below), for
+  // transmissions whose load does not pull back.
+  enum class TendonSlack { DeadZone, Play };
+  TendonSlack tendon_slack = TendonSlack::DeadZone;
   double max_substep = 2.5e-4;        // RK4 substep bound [s]
 
   // Throws trajcal::Error naming the bad field.
@@ -89,13 +95,13 @@ class PcrMotorPlant {
   double motor_torque() const { return params_.torque_constant * current_; }  // [N m]
   // Encoder reading: q rounded to the nearest count (2 pi / counts_per_rev) [rad].
   double measured_position() const;
-  // Tendon displacement at the spindle after the play: play(r_m q / G) [m].
-  double tendon_displacement() const { return play_.output(); }
+  // Tendon displacement at the spindle after the slack: dz(r_m q / G) or play(r_m q / G) [m].
+  double tendon_displacement() const;
   // The play output as a motor angle, G / r_m * tendon_displacement() [rad]: what the rod
   // model takes (without play it equals angle()).
   double effective_motor_angle() const;
   // False while the motor moves inside the tendon's dead-band (the tendon is slack).
-  bool tendon_engaged() const { return play_.engaged(); }
+  bool tendon_engaged() const;
 
  private:
   double acceleration(double v, double current, double load) const;

@@ -158,9 +158,32 @@ TEST(PcrMotor, PlayOperator) {
   EXPECT_TRUE(none.engaged());
 }
 
+TEST(PcrMotor, TendonDeadZoneInThePlant) {
+  PcrMotorParameters p = linear_motor();
+  p.tendon_deadband = 0.001;  // the default slack model: a dead zone around straight
+  const double per_rad = p.spindle_radius / p.gear_ratio;
+  const double band_angle = p.tendon_deadband / per_rad;
+  PcrMotorPlant plant(p);
+  while (plant.angle() < 0.4 * band_angle) plant.step(0.05, 0.0, 1e-3);
+  EXPECT_EQ(plant.tendon_displacement(), 0.0);
+  EXPECT_FALSE(plant.tendon_engaged());
+  while (plant.angle() < 2.0 * band_angle) plant.step(0.05, 0.0, 1e-3);
+  EXPECT_TRUE(plant.tendon_engaged());
+  EXPECT_NEAR(plant.effective_motor_angle(), plant.angle() - 0.5 * band_angle, 1e-9);
+  // Unlike play, reversing does not leave the tendon behind: the output follows the motor back
+  // at once (the bent arm pulls it) until the motor re-enters the band around straight.
+  const double before = plant.effective_motor_angle(), turned_at = plant.angle();
+  while (plant.angle() > turned_at - 1.0) plant.step(-0.05, 0.0, 1e-3);
+  EXPECT_NEAR(plant.effective_motor_angle(), plant.angle() - 0.5 * band_angle, 1e-9);
+  EXPECT_LT(plant.effective_motor_angle(), before);
+  while (plant.angle() > -2.0 * band_angle) plant.step(-0.05, 0.0, 1e-3);
+  EXPECT_NEAR(plant.effective_motor_angle(), plant.angle() + 0.5 * band_angle, 1e-9);
+}
+
 TEST(PcrMotor, TendonPlayInThePlant) {
   PcrMotorParameters p = linear_motor();
   p.tendon_deadband = 0.001;                               // 1 mm of slack in total
+  p.tendon_slack = PcrMotorParameters::TendonSlack::Play;
   const double per_rad = p.spindle_radius / p.gear_ratio;  // tendon metres per motor radian
   const double band_angle = p.tendon_deadband / per_rad;   // 5.8 rad
   PcrMotorPlant plant(p);
