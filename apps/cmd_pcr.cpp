@@ -54,7 +54,8 @@ PcrArmVector arm_vector(const std::string& text, const char* option, int arms) {
                 "arm), got " + std::to_string(v.size()));
   for (int i = 0; i < v.size(); ++i)
     if (!std::isfinite(v[i]))
-      throw Error(std::string(option) + ": the value of arm " + std::to_string(i) + " is not finite");
+      throw Error(std::string(option) + ": the value of arm " + std::to_string(i) +
+                  " is not finite");
   return v;
 }
 
@@ -112,8 +113,8 @@ int run_fk(const PcrOptions& o) {
                   " rad is beyond +-" + format_number(model.max_motor_angle()) +
                   " rad (max curvature " + format_number(model.params().max_curvature) + " 1/m)");
   Eigen::Vector2d ee;
-  nlohmann::json j = {{"robot", model.params().name}, {"model", o.model},
-                      {"motor_angle_rad", arm_json(q)}};
+  nlohmann::json j = {
+      {"robot", model.params().name}, {"model", o.model}, {"motor_angle_rad", arm_json(q)}};
   PcrArmVector kappa(model.num_arms());
   for (int i = 0; i < q.size(); ++i) kappa[i] = model.curvature(q[i]);
   j["curvature_per_m"] = arm_json(kappa);
@@ -132,7 +133,8 @@ int run_fk(const PcrOptions& o) {
       loads.ee_force = f;
     }
     const PcrRodResult r = rod.solve(q, loads);
-    if (!r.success()) throw Error("rod model: " + std::string(to_string(r.status)) + ": " + r.message);
+    if (!r.success())
+      throw Error("rod model: " + std::string(to_string(r.status)) + ": " + r.message);
     ee = r.ee;
     nlohmann::json arms = nlohmann::json::array();
     for (int i = 0; i < r.num_arms; ++i)
@@ -278,19 +280,16 @@ int run_track(const PcrOptions& o) {
     }
   }
   if (o.json) {
-    std::cout << nlohmann::json{{"robot", model.params().name},
-                                {"friction_N", o.friction},
-                                {"tendon_deadband_m", o.deadband},
-                                {"tracker_noise_m", o.noise},
-                                {"tracker_rate_hz", o.tracker_rate},
-                                {"runs", runs}}
+    std::cout << nlohmann::json{{"robot", model.params().name},      {"friction_N", o.friction},
+                                {"tendon_deadband_m", o.deadband},   {"tracker_noise_m", o.noise},
+                                {"tracker_rate_hz", o.tracker_rate}, {"runs", runs}}
                      .dump(2)
               << "\n";
   } else {
-    std::printf("robot %s (simulated: rod model, EE friction %.2f N, dead-band %.4f m, tracker "
-                "%.0f Hz, noise %.1f mm)\n",
-                model.params().name.c_str(), o.friction, o.deadband, o.tracker_rate,
-                o.noise * 1e3);
+    std::printf(
+        "robot %s (simulated: rod model, EE friction %.2f N, dead-band %.4f m, tracker "
+        "%.0f Hz, noise %.1f mm)\n",
+        model.params().name.c_str(), o.friction, o.deadband, o.tracker_rate, o.noise * 1e3);
     std::printf("%-8s %-6s %-4s %9s %10s %10s %10s %12s\n", "task", "ctrl", "ok", "time [s]",
                 "path [m]", "RMSE [mm]", "max [mm]", "update [us]");
     for (const PcrTrackResult& r : results) {
@@ -335,9 +334,10 @@ Runner register_pcr(CLI::App& app) {
   CLI::App* track = cmd->add_subcommand(
       "track", "closed-loop tracking in the simulator: thesis references and repetition task");
   robot_option(track);
-  track->add_option("--traj", o->traj,
-                    "circle, square, zigzag, hline, vline, repeat, all, a comma list, or a CSV "
-                    "file with columns x,y [m]")
+  track
+      ->add_option("--traj", o->traj,
+                   "circle, square, zigzag, hline, vline, repeat, all, a comma list, or a CSV "
+                   "file with columns x,y [m]")
       ->capture_default_str();
   track->add_option("--controller", o->controllers, "cc, pid, model or a comma list")
       ->capture_default_str();
@@ -350,14 +350,14 @@ Runner register_pcr(CLI::App& app) {
       ->capture_default_str();
   track->add_option("--tracker-rate", o->tracker_rate, "tracker samples per second")
       ->capture_default_str();
-  track->add_option("--period", o->period, "seconds per reference waypoint")
-      ->capture_default_str();
+  track->add_option("--period", o->period, "seconds per reference waypoint")->capture_default_str();
   track->add_option("--repetitions", o->repetitions, "repetition task: home -> target count")
       ->capture_default_str();
   track->add_option("--seed", o->seed, "tracker noise seed")->capture_default_str();
-  track->add_option("--rod-integrator", o->rod_integrator,
-                    "the simulated robot's rod ODEs: rk4 (fixed step, 100 per arm) or cvode "
-                    "(SUNDIALS, rel. tol. 1e-8; ~10x slower)")
+  track
+      ->add_option("--rod-integrator", o->rod_integrator,
+                   "the simulated robot's rod ODEs: rk4 (fixed step, 100 per arm) or cvode "
+                   "(SUNDIALS, rel. tol. 1e-8; ~10x slower)")
       ->capture_default_str();
   return [o, ik, fk, track] {
     if (ik->parsed()) return run_ik(*o);

@@ -1,8 +1,9 @@
 // Parallel continuum robot benchmarks (DESIGN.md "PCR constant-curvature model"), beside the
 // thesis's published per-iteration times (Python on an i7-10700, measured on hardware):
-//   differential CC update   DifferentialCcController::update        thesis 364.5 us, target <= 2 us
-//   prismatic PID update     PrismaticPidController::update          thesis  25.4 us, target <= 0.2 us
-//   rod solve, warm          PcrRodModel::solve of the whole 2-arm PCR after a 1 ms step of a
+//   differential CC update   DifferentialCcController::update        thesis 364.5 us, target <= 2
+//   us prismatic PID update     PrismaticPidController::update          thesis  25.4 us, target <=
+//   0.2 us rod solve, warm          PcrRodModel::solve of the whole 2-arm PCR after a 1 ms step of
+//   a
 //                            motion, warm-started; the simulator's fixed-step RK4 path and the
 //                            CVODE reference                         target <= 200 us
 //   model-based update       PcrModelBasedController::update (one warm rod-model IK per tick)
@@ -172,9 +173,10 @@ int main(int argc, char** argv) {
                 ours <= r.target_us ? "PASS" : "MISS");
   }
   const double fixed = us("BM_RodSolveWarmFixedStep"), cvode = us("BM_RodSolveWarmCvode");
-  std::printf("  %-24s ours %8.1f us (fixed-step RK4, the simulator's plant), %.1f us (CVODE "
-              "reference); target <= 200 us: %s\n",
-              "rod solve, warm", fixed, cvode, fixed <= 200.0 ? "PASS" : "MISS");
+  std::printf(
+      "  %-24s ours %8.1f us (fixed-step RK4, the simulator's plant), %.1f us (CVODE "
+      "reference); target <= 200 us: %s\n",
+      "rod solve, warm", fixed, cvode, fixed <= 200.0 ? "PASS" : "MISS");
   std::printf("  %-24s ours %8.1f us (one warm rod-model IK per 1 kHz tick)\n",
               "model-based update", us("BM_ModelBasedUpdate"));
   std::printf("  %-24s ours %8.1f us per solve\n", "CC IK (Ceres)", us("BM_CcIkCeres"));

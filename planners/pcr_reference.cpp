@@ -14,9 +14,9 @@ struct NamedKind {
   const char* name;
 };
 constexpr NamedKind kKinds[] = {
-    {PcrReferenceKind::Circle, "circle"},         {PcrReferenceKind::Square, "square"},
-    {PcrReferenceKind::Zigzag, "zigzag"},         {PcrReferenceKind::HorizontalLine, "hline"},
-    {PcrReferenceKind::VerticalLine, "vline"},    {PcrReferenceKind::Repeat, "repeat"},
+    {PcrReferenceKind::Circle, "circle"},      {PcrReferenceKind::Square, "square"},
+    {PcrReferenceKind::Zigzag, "zigzag"},      {PcrReferenceKind::HorizontalLine, "hline"},
+    {PcrReferenceKind::VerticalLine, "vline"}, {PcrReferenceKind::Repeat, "repeat"},
 };
 
 // n points evenly spaced in arc length along the closed polygon `corners` (starting at corners[0],
@@ -82,7 +82,9 @@ Eigen::Vector2d PcrReference::at(double t) const {
   return waypoints[i] + f * (waypoints[i + 1] - waypoints[i]);
 }
 
-double PcrReference::path_length() const { return polyline_length(waypoints); }
+double PcrReference::path_length() const {
+  return polyline_length(waypoints);
+}
 
 PcrReference make_pcr_reference(PcrReferenceKind kind) {
   PcrReference ref;
@@ -100,13 +102,13 @@ PcrReference make_pcr_reference(PcrReferenceKind kind) {
     }
     case PcrReferenceKind::Square:
       // (0.10, 0.05) to (0.40, 0.35), counter-clockwise, 54 points.
-      ref.waypoints = along_closed_polygon(
-          {{0.10, 0.05}, {0.40, 0.05}, {0.40, 0.35}, {0.10, 0.35}}, 54);
+      ref.waypoints =
+          along_closed_polygon({{0.10, 0.05}, {0.40, 0.05}, {0.40, 0.35}, {0.10, 0.35}}, 54);
       break;
     case PcrReferenceKind::Zigzag:
       // x 0.05 -> 0.44 while y alternates 0.05 <-> 0.35, two cycles, 52 points evenly in x.
       for (int k = 0; k < 52; ++k) {
-        const double f = k / 51.0;                  // 0..1 along x
+        const double f = k / 51.0;                     // 0..1 along x
         const double phase = std::fmod(4.0 * f, 2.0);  // two cycles = four legs
         const double tri = phase <= 1.0 ? phase : 2.0 - phase;
         ref.waypoints.emplace_back(0.05 + 0.39 * f, 0.05 + 0.30 * tri);

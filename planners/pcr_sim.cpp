@@ -61,8 +61,7 @@ void PcrModelBasedController::reset(const PcrArmVector& motor_angles, const Eige
 
 const PcrModelBasedResult& PcrModelBasedController::update(const Eigen::Vector2d& ee,
                                                            bool new_reading,
-                                                           const Eigen::Vector2d& goal,
-                                                           double dt) {
+                                                           const Eigen::Vector2d& goal, double dt) {
   if (!initialised_) reset(result_.position, ee);
   time_since_reading_ += dt;
   if (new_reading) {
@@ -142,14 +141,12 @@ void check_pcr_reference_reachable(const PcrModel& model, const PcrReference& re
         std::snprintf(buf, sizeof buf, "%.4f m from its base, beyond the arm length %.4f m", d,
                       model.arm_length());
       else
-        std::snprintf(buf, sizeof buf,
-                      "%.4f m from its base, inside the exclusion radius %.4f m", d,
-                      model.params().exclusion_radius());
+        std::snprintf(buf, sizeof buf, "%.4f m from its base, inside the exclusion radius %.4f m",
+                      d, model.params().exclusion_radius());
       why = buf;
     }
     throw Error("reference '" + reference.name + "': waypoint " + std::to_string(k) + " " +
-                format_point(p) + " is out of reach of arm " + std::to_string(arm) + ": " +
-                why);
+                format_point(p) + " is out of reach of arm " + std::to_string(arm) + ": " + why);
   }
 }
 
@@ -257,10 +254,9 @@ class Simulation {
           sp.mode = PcrMotorMode::Position;
         } else {
           if (entering) pid_.reset();
-          const PcrArmVector& q_dot =
-              p_.controller == PcrControllerKind::DifferentialCc
-                  ? cc_.update(ee_measured_, goal, kappa, dt).q_dot
-                  : pid_.update(ee_measured_, goal, kappa, dt).q_dot;
+          const PcrArmVector& q_dot = p_.controller == PcrControllerKind::DifferentialCc
+                                          ? cc_.update(ee_measured_, goal, kappa, dt).q_dot
+                                          : pid_.update(ee_measured_, goal, kappa, dt).q_dot;
           setpoint_velocity_ = q_dot;
           setpoint_position_ = in.motor_angles;
           sp.mode = PcrMotorMode::Velocity;
@@ -401,8 +397,8 @@ PcrTrackResult run_pcr_reference(const PcrModel& model, const PcrReference& refe
   const PcrArmVector no_joint_goal = PcrArmVector::Zero(model.num_arms());
 
   double track_start = -1.0;
-  const double limit = params.start_timeout + params.commander.hold_period +
-                       reference.duration() + 5.0;
+  const double limit =
+      params.start_timeout + params.commander.hold_period + reference.duration() + 5.0;
   PcrUserCommand command = PcrUserCommand::StartReference;
   bool finished = false;
   while (sim.time() < limit) {
@@ -420,8 +416,8 @@ PcrTrackResult run_pcr_reference(const PcrModel& model, const PcrReference& refe
         break;
       }
       result.message = std::string("the commander ended the run: ") + to_string(out.termination) +
-                       " in " + to_string(out.state) + " at t = " +
-                       std::to_string(sim.time()) + " s";
+                       " in " + to_string(out.state) + " at t = " + std::to_string(sim.time()) +
+                       " s";
       break;
     }
     if (!tracking && sim.time() > params.start_timeout + params.commander.hold_period) {
@@ -438,8 +434,7 @@ PcrTrackResult run_pcr_reference(const PcrModel& model, const PcrReference& refe
   // Metrics over the tracking phase.
   std::vector<Eigen::Vector2d> actual, wanted;
   for (const PcrSimSample& s : result.log)
-    if (s.state == PcrCommanderState::ReferenceTracking && track_start >= 0 &&
-        s.t >= track_start) {
+    if (s.state == PcrCommanderState::ReferenceTracking && track_start >= 0 && s.t >= track_start) {
       actual.push_back(s.ee);
       wanted.push_back(s.goal);
     }
@@ -488,8 +483,8 @@ PcrTrackResult run_pcr_repetition(const PcrModel& model, const PcrRepetitionTask
       if (out.terminated) {
         reached = out.termination == PcrTermination::Success;
         if (!reached)
-          result.message = "repetition " + std::to_string(rep + 1) + " ended " +
-                           to_string(out.termination);
+          result.message =
+              "repetition " + std::to_string(rep + 1) + " ended " + to_string(out.termination);
         break;
       }
     }
@@ -497,8 +492,8 @@ PcrTrackResult run_pcr_repetition(const PcrModel& model, const PcrRepetitionTask
     if (!reached) {
       if (result.message.empty())
         result.message = "repetition " + std::to_string(rep + 1) + " did not reach " +
-                         format_point(task.target) + " within " +
-                         std::to_string(p.start_timeout) + " s";
+                         format_point(task.target) + " within " + std::to_string(p.start_timeout) +
+                         " s";
       break;
     }
     ++result.repetitions_succeeded;
@@ -532,7 +527,8 @@ PcrTrackResult run_pcr_repetition(const PcrModel& model, const PcrRepetitionTask
   return result;
 }
 
-// --- CSV log --------------------------------------------------------------------------------------
+// --- CSV log
+// --------------------------------------------------------------------------------------
 
 void write_pcr_log_csv(const PcrTrackResult& result, const std::string& path) {
   const std::string tmp = path + ".tmp";
@@ -552,8 +548,8 @@ void write_pcr_log_csv(const PcrTrackResult& result, const std::string& path) {
     };
     for (const PcrSimSample& s : result.log) {
       out << num(s.t) << "," << to_string(s.state) << "," << to_string(s.motor_mode);
-      for (double v : {s.goal.x(), s.goal.y(), s.ee.x(), s.ee.y(), s.ee_measured.x(),
-                       s.ee_measured.y()})
+      for (double v :
+           {s.goal.x(), s.goal.y(), s.ee.x(), s.ee.y(), s.ee_measured.x(), s.ee_measured.y()})
         out << "," << num(v);
       for (int i = 0; i < n; ++i)
         for (double v : {s.motor_angle[i], s.motor_velocity[i], s.current[i],

@@ -56,8 +56,8 @@ struct PcrModelBasedParameters {
 };
 
 struct PcrModelBasedResult {
-  PcrArmVector position;  // motor position set points [rad]
-  PcrArmVector velocity;  // their rates [rad/s]
+  PcrArmVector position;                             // motor position set points [rad]
+  PcrArmVector velocity;                             // their rates [rad/s]
   Eigen::Vector2d target = Eigen::Vector2d::Zero();  // the corrected, rate-limited IK target [m]
   bool ik_failed = false;  // this tick's rod IK failed: the previous set points are held
   double ik_time_us = 0.0;
@@ -96,14 +96,14 @@ const char* to_string(PcrControllerKind kind);
 PcrControllerKind parse_pcr_controller(const std::string& name);  // throws trajcal::Error
 
 struct PcrTrackerParameters {
-  double rate = 40.0;          // samples per second (NDI Aurora: up to 40 Hz)
-  double noise = 0.0005;       // standard deviation per axis [m] (Aurora: ~0.5 mm RMS)
+  double rate = 40.0;                // samples per second (NDI Aurora: up to 40 Hz)
+  double noise = 0.0005;             // standard deviation per axis [m] (Aurora: ~0.5 mm RMS)
   double dropout_probability = 0.0;  // a sample is reported Missing with this probability
   std::uint64_t seed = 1;
 };
 
 struct PcrPlantParameters {
-  PcrMotorParameters motor;     // gear ratio and spindle radius are taken from the robot
+  PcrMotorParameters motor;  // gear ratio and spindle radius are taken from the robot
   // Coulomb friction of the EE puck on the table, mu N [N] (0 = none): ~20 g at mu ~ 0.25. Keep
   // it near or below EI / l^2 (0.065 N for pcr): beyond, the loaded arms have several
   // equilibria (buckled branches) and the quasi-static model may jump between them.
@@ -133,8 +133,8 @@ struct PcrSimParameters {
   }();
   PcrPlantParameters plant;
   PcrTrackerParameters tracker;
-  double log_rate = 100.0;       // log samples per second (the thesis logs motors at 100 Hz)
-  double start_timeout = 30.0;   // reaching the start of a reference / a point goal [s]
+  double log_rate = 100.0;      // log samples per second (the thesis logs motors at 100 Hz)
+  double start_timeout = 30.0;  // reaching the start of a reference / a point goal [s]
 };
 
 // One logged instant.
@@ -163,7 +163,7 @@ struct PcrTrackResult {
   double max_error = 0.0;         // [m]
   // Repetition task.
   int repetitions = 0, repetitions_succeeded = 0;
-  double max_frechet = 0.0;  // between the repeated home -> target paths [m]
+  double max_frechet = 0.0;              // between the repeated home -> target paths [m]
   std::vector<double> repetition_times;  // [s] to success
   // Cost.
   double controller_update_us = 0.0;  // mean robot-controller update (the thesis's figure)

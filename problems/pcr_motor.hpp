@@ -36,14 +36,14 @@ struct PcrMotorParameters {
   double spindle_radius = 0.011;      // r_m [m]
   double current_limit = 2.5;         // |i| <= limit [A]
   int encoder_counts_per_rev = 4096;  // measured position resolution; 0 = exact
-  double tendon_deadband = 0.0;         // total width of the tendon slack band [m]; 0 = none
+  double tendon_deadband = 0.0;       // total width of the tendon slack band [m]; 0 = none
   // How the slack shows: DeadZone — the elastic arm keeps the tendon on its bent side taut, so
   // the slack is a band around straight where neither tendon pulls (tendon displacement
   // dz(r_m q / G, w/2)); Play — backlash with memory (the PlayOperator below), for
   // transmissions whose load does not pull back.
   enum class TendonSlack { DeadZone, Play };
   TendonSlack tendon_slack = TendonSlack::DeadZone;
-  double max_substep = 2.5e-4;        // RK4 substep bound [s]
+  double max_substep = 2.5e-4;  // RK4 substep bound [s]
 
   // Throws trajcal::Error naming the bad field.
   void validate() const;

@@ -61,10 +61,11 @@ TEST(CliPcr, IkThenFkReturnsTheTargetWithBothModels) {
     EXPECT_NEAR(fk["ee_m"][1].get<double>(), 0.22, 1e-8);
   }
   // Under a load the rod model's EE moves; the CC model has no loads.
-  const nlohmann::json loaded =
-      json_of(run(std::string("pcr fk --robot pcr --json --model rod --load \"0.02 0\" --q ") + qs));
+  const nlohmann::json loaded = json_of(
+      run(std::string("pcr fk --robot pcr --json --model rod --load \"0.02 0\" --q ") + qs));
   EXPECT_GT(loaded["ee_m"][0].get<double>(), 0.31 + 1e-4);
-  expect_bad_input_result(run(std::string("pcr fk --robot pcr --load \"1 0\" --q ") + qs), "--load");
+  expect_bad_input_result(run(std::string("pcr fk --robot pcr --load \"1 0\" --q ") + qs),
+                          "--load");
 }
 
 TEST(CliPcr, IkReportsUnreachableTargetsAndBadInput) {
@@ -83,8 +84,10 @@ TEST(CliPcr, FkRejectsWrongCountsAndAnglesBeyondTheLimit) {
 
 TEST(CliPcr, TrackPrintsTheTableAndWritesOneLogPerRun) {
   const fs::path logs = scratch().path / "logs";
-  const CliResult r = run("pcr track --robot pcr --traj hline --controller pid,model --period 0.1 "
-                          "--json --log " + logs.string());
+  const CliResult r =
+      run("pcr track --robot pcr --traj hline --controller pid,model --period 0.1 "
+          "--json --log " +
+          logs.string());
   const nlohmann::json j = json_of(r);
   ASSERT_EQ(j["runs"].size(), 2u);
   for (const auto& run : j["runs"]) {

@@ -129,8 +129,7 @@ TEST(PcrSim, LostTrackerEndsTheRunWithItsTerminationCause) {
   p.tracker.dropout_probability = 1.0;
   const PcrTrackResult r = run_pcr_reference(model, short_line(), p);
   EXPECT_FALSE(r.ok);
-  EXPECT_NE(r.message.find(to_string(PcrTermination::TrackerLost)), std::string::npos)
-      << r.message;
+  EXPECT_NE(r.message.find(to_string(PcrTermination::TrackerLost)), std::string::npos) << r.message;
 }
 
 TEST(PcrSim, TendonDeadBandCostsTheBaselineAccuracy) {

@@ -182,7 +182,7 @@ TEST(PcrMotor, TendonDeadZoneInThePlant) {
 
 TEST(PcrMotor, TendonPlayInThePlant) {
   PcrMotorParameters p = linear_motor();
-  p.tendon_deadband = 0.001;                               // 1 mm of slack in total
+  p.tendon_deadband = 0.001;  // 1 mm of slack in total
   p.tendon_slack = PcrMotorParameters::TendonSlack::Play;
   const double per_rad = p.spindle_radius / p.gear_ratio;  // tendon metres per motor radian
   const double band_angle = p.tendon_deadband / per_rad;   // 5.8 rad
