@@ -44,8 +44,8 @@ std::string inertial_problem(double mass, const Mat3& inertia) {
       Eigen::SelfAdjointEigenSolver<Mat3>(inertia, Eigen::EigenvaluesOnly).eigenvalues();
   const double tol = 1e-9 * scale;
   if (ev[0] < -tol)
-    return "an inertia that is not positive semi-definite (principal moments " + num(ev[0]) +
-           ", " + num(ev[1]) + ", " + num(ev[2]) + " kg m^2)";
+    return "an inertia that is not positive semi-definite (principal moments " + num(ev[0]) + ", " +
+           num(ev[1]) + ", " + num(ev[2]) + " kg m^2)";
   // Relative 1e-6: URDF files print rounded principal moments of thin rods and plates.
   if (ev[0] + ev[1] < ev[2] - 1e-6 * scale)
     return "an inertia that violates the triangle inequality (principal moments " + num(ev[0]) +
@@ -63,14 +63,15 @@ struct InertiaSum {
   void add(double m, const Vec3& com, const Mat3& inertia_com) {
     mass += m;
     moment += m * com;
-    inertia_origin += inertia_com + m * (com.squaredNorm() * Mat3::Identity() - com * com.transpose());
+    inertia_origin +=
+        inertia_com + m * (com.squaredNorm() * Mat3::Identity() - com * com.transpose());
   }
   RigidBody body() const {
     RigidBody b;
     b.mass = mass;
     b.com = mass > 0 ? Vec3(moment / mass) : Vec3::Zero();
-    b.inertia =
-        inertia_origin - mass * (b.com.squaredNorm() * Mat3::Identity() - b.com * b.com.transpose());
+    b.inertia = inertia_origin -
+                mass * (b.com.squaredNorm() * Mat3::Identity() - b.com * b.com.transpose());
     b.inertia = 0.5 * (b.inertia + b.inertia.transpose()).eval();
     return b;
   }
@@ -96,8 +97,9 @@ struct BodyInertia {
 };
 
 inline BodyInertia body_inertia(const RigidBody& b) {
-  return {b.mass, b.mass * b.com,
-          b.inertia + b.mass * (b.com.squaredNorm() * Mat3::Identity() - b.com * b.com.transpose())};
+  return {
+      b.mass, b.mass * b.com,
+      b.inertia + b.mass * (b.com.squaredNorm() * Mat3::Identity() - b.com * b.com.transpose())};
 }
 
 inline Vec6 inertia_times(const BodyInertia& I, const Vec6& v) {
@@ -108,26 +110,11 @@ inline Vec6 inertia_times(const BodyInertia& I, const Vec6& v) {
   return out;
 }
 
-inline Mat6 inertia_matrix(const BodyInertia& I) {
-  Mat6 M;
-  const Mat3 H = skew(I.h);
-  M << I.Io, H, H.transpose(), I.m * Mat3::Identity();
-  return M;
-}
-
 // v x* f
 inline Vec6 cross_force(const Vec6& v, const Vec6& f) {
   Vec6 out;
   out.head<3>() = v.head<3>().cross(f.head<3>()) + v.tail<3>().cross(f.tail<3>());
   out.tail<3>() = v.head<3>().cross(f.tail<3>());
-  return out;
-}
-
-// v x m
-inline Vec6 cross_motion(const Vec6& v, const Vec6& m) {
-  Vec6 out;
-  out.head<3>() = v.head<3>().cross(m.head<3>());
-  out.tail<3>() = v.head<3>().cross(m.tail<3>()) + v.tail<3>().cross(m.head<3>());
   return out;
 }
 
@@ -148,20 +135,33 @@ inline Vec6 force_to_parent(const Mat3& R, const Vec3& p, const Vec6& f) {
   return out;
 }
 
-// The motion transform X (parent -> body) as a 6x6 matrix.
-inline Mat6 motion_transform(const Mat3& R, const Vec3& p) {
-  Mat6 X;
-  const Mat3 E = R.transpose();
-  X.topLeftCorner<3, 3>() = E;
-  X.topRightCorner<3, 3>().setZero();
-  X.bottomLeftCorner<3, 3>().noalias() = -E * skew(p);
-  X.bottomRightCorner<3, 3>() = E;
-  return X;
-}
-
 // Index of the joint's motion subspace S in a 6-vector: S = e_2 (revolute about z) or e_5.
 inline int s_index(const ChainSegment& seg) {
   return seg.prismatic ? 5 : 2;
+}
+
+// A rigid-body inertia (about the body origin) moved from a body's frame into its parent's,
+// the body at p with orientation R: two 3x3 products instead of a 6x6 congruence.
+inline void move_to_parent(const Mat3& R, const Vec3& p, BodyInertia& I) {
+  const Vec3 r = R * I.h;
+  Mat3 RI;
+  RI.noalias() = R * I.Io;
+  I.Io.noalias() = RI * R.transpose();
+  I.Io += (I.m * p.squaredNorm() + 2 * p.dot(r)) * Mat3::Identity();
+  I.Io.noalias() -= I.m * p * p.transpose();
+  I.Io.noalias() -= r * p.transpose();
+  I.Io.noalias() -= p * r.transpose();
+  I.h = r + I.m * p;
+}
+
+// I S for the joint's motion subspace S (revolute: [z; 0], prismatic: [0; z]).
+inline Vec6 composite_times_s(const BodyInertia& I, bool prismatic) {
+  Vec6 F;
+  if (!prismatic)
+    F << I.Io.col(2), -I.h.y(), I.h.x(), 0;
+  else
+    F << I.h.y(), -I.h.x(), 0, 0, 0, I.m;
+  return F;
 }
 
 // data.rotation / translation (parent -> body) and data.frame (base -> body) at q.
@@ -274,72 +274,19 @@ void crba(const RigidBodyModel& model, RigidBodyData& data, Eigen::Ref<Eigen::Ma
   const std::vector<ChainSegment>& segs = model.chain().segments();
   const std::vector<RigidBody>& bodies = model.bodies();
   const int n = model.dof();
-  double m = 0;
-  Vec3 h = Vec3::Zero();
-  Mat3 Io = Mat3::Zero();
+  BodyInertia Ic{0, Vec3::Zero(), Mat3::Zero()};
   for (int i = n - 1; i >= 0; --i) {
-    if (i < n - 1) {  // composite of i+1.. from frame i+1 into frame i
-      const Mat3& R = data.rotation[i + 1];
-      const Vec3& p = data.translation[i + 1];
-      const Vec3 r = R * h;
-      Mat3 RI;
-      RI.noalias() = R * Io;
-      Io.noalias() = RI * R.transpose();
-      Io += (m * p.squaredNorm() + 2 * p.dot(r)) * Mat3::Identity();
-      Io.noalias() -= m * p * p.transpose();
-      Io.noalias() -= r * p.transpose();
-      Io.noalias() -= p * r.transpose();
-      h = r + m * p;
-    }
+    if (i < n - 1) move_to_parent(data.rotation[i + 1], data.translation[i + 1], Ic);
     const BodyInertia I = body_inertia(bodies[i]);
-    m += I.m;
-    h += I.h;
-    Io += I.Io;
-    Vec6 F;  // Ic S_i
-    if (!segs[i].prismatic)
-      F << Io.col(2), -h.y(), h.x(), 0;
-    else
-      F << h.y(), -h.x(), 0, 0, 0, m;
+    Ic.m += I.m;
+    Ic.h += I.h;
+    Ic.Io += I.Io;
+    Vec6 F = composite_times_s(Ic, segs[i].prismatic);
     D(i, i) = F[s_index(segs[i])];
     for (int j = i - 1; j >= 0; --j) {
       F = force_to_parent(data.rotation[j + 1], data.translation[j + 1], F);
       D(j, i) = D(i, j) = F[s_index(segs[j])];
     }
-  }
-}
-
-// Cholesky D = L L^T in the lower triangle of `A` (upper triangle untouched), false when D is
-// not positive definite. Eigen's LLT on a dynamic matrix would do, but this one is allocation-
-// free by construction and faster for the small sizes of a robot arm.
-bool cholesky_in_place(Eigen::MatrixXd& A) {
-  const Eigen::Index n = A.rows();
-  for (Eigen::Index j = 0; j < n; ++j) {
-    double d = A(j, j);
-    for (Eigen::Index k = 0; k < j; ++k) d -= A(j, k) * A(j, k);
-    if (!(d > 0)) return false;
-    d = std::sqrt(d);
-    A(j, j) = d;
-    for (Eigen::Index i = j + 1; i < n; ++i) {
-      double x = A(i, j);
-      for (Eigen::Index k = 0; k < j; ++k) x -= A(i, k) * A(j, k);
-      A(i, j) = x / d;
-    }
-  }
-  return true;
-}
-
-// Solves L L^T x = b in place with the factor of cholesky_in_place.
-void cholesky_solve(const Eigen::MatrixXd& L, Eigen::Ref<Eigen::VectorXd> x) {
-  const Eigen::Index n = L.rows();
-  for (Eigen::Index i = 0; i < n; ++i) {
-    double s = x[i];
-    for (Eigen::Index k = 0; k < i; ++k) s -= L(i, k) * x[k];
-    x[i] = s / L(i, i);
-  }
-  for (Eigen::Index i = n - 1; i >= 0; --i) {
-    double s = x[i];
-    for (Eigen::Index k = i + 1; k < n; ++k) s -= L(k, i) * x[k];
-    x[i] = s / L(i, i);
   }
 }
 
@@ -435,10 +382,11 @@ RigidBodyModel RigidBodyModel::with_friction(std::vector<JointFriction> friction
   for (size_t i = 0; i < friction.size(); ++i) {
     const JointFriction& f = friction[i];
     const std::string joint = "friction of joint '" + chain_.joint_names()[i] + "': ";
-    for (const auto& [name, value] :
-         {std::pair<const char*, double>{"coulomb", f.coulomb}, {"viscous", f.viscous},
-          {"stribeck", f.stribeck}, {"stribeck_velocity", f.stribeck_velocity},
-          {"smoothing_velocity", f.smoothing_velocity}})
+    for (const auto& [name, value] : {std::pair<const char*, double>{"coulomb", f.coulomb},
+                                      {"viscous", f.viscous},
+                                      {"stribeck", f.stribeck},
+                                      {"stribeck_velocity", f.stribeck_velocity},
+                                      {"smoothing_velocity", f.smoothing_velocity}})
       if (!(value >= 0) || !std::isfinite(value))
         throw Error(joint + name + " must be finite and >= 0 (got " + num(value) + ")");
     if (f.stribeck > 0 && !(f.stribeck_velocity > 0))
@@ -535,36 +483,63 @@ void coriolis_matrix(const RigidBodyModel& model, RigidBodyData& data,
   check_size("coriolis_matrix", "C (columns)", C.cols(), n);
   update_kinematics(model, data, q);
   update_velocities(model, data, qd, true);
-  Mat6 Bc = Mat6::Zero();
-  Mat6 tmp;
+  BodyInertia Ic{0, Vec3::Zero(), Mat3::Zero()};
   for (int i = n - 1; i >= 0; --i) {
-    Mat6& Ic = data.composite[i];
-    const BodyInertia body = body_inertia(bodies[i]);
-    Ic = inertia_matrix(body);
-    if (i < n - 1) {
-      const Mat6 X = motion_transform(data.rotation[i + 1], data.translation[i + 1]);
-      tmp.noalias() = data.composite[i + 1] * X;
-      Ic.noalias() += X.transpose() * tmp;
-      tmp.noalias() = Bc * X;
-      Bc.noalias() = X.transpose() * tmp;
+    Mat6& Bc = data.composite[i];
+    if (i == n - 1) {
+      Bc.setZero();
+    } else {
+      const Mat6& Bn = data.composite[i + 1];
+      const Mat3& R = data.rotation[i + 1];
+      const Vec3& p = data.translation[i + 1];
+      move_to_parent(R, p, Ic);
+      // Bc <- X^T Bc X = Xs^T (diag(R) Bc diag(R)^T) Xs, Xs = [1 0; -[p] 1].
+      Mat3 B11, B12, B21, B22, T;
+      T.noalias() = R * Bn.topLeftCorner<3, 3>();
+      B11.noalias() = T * R.transpose();
+      T.noalias() = R * Bn.topRightCorner<3, 3>();
+      B12.noalias() = T * R.transpose();
+      T.noalias() = R * Bn.bottomLeftCorner<3, 3>();
+      B21.noalias() = T * R.transpose();
+      T.noalias() = R * Bn.bottomRightCorner<3, 3>();
+      B22.noalias() = T * R.transpose();
+      const Mat3 P = skew(p);
+      Mat3 B21s = B21;
+      B21s.noalias() -= B22 * P;
+      Bc.topLeftCorner<3, 3>() = B11;
+      Bc.topLeftCorner<3, 3>().noalias() -= B12 * P;
+      Bc.topLeftCorner<3, 3>().noalias() += P * B21s;
+      Bc.topRightCorner<3, 3>() = B12;
+      Bc.topRightCorner<3, 3>().noalias() += P * B22;
+      Bc.bottomLeftCorner<3, 3>() = B21s;
+      Bc.bottomRightCorner<3, 3>() = B22;
     }
-    // B_i = 1/2 (v x* I - I v x + (I v) xbar*); with A = (v x*) I, I (v x) = -A^T.
+    const BodyInertia I = body_inertia(bodies[i]);
+    Ic.m += I.m;
+    Ic.h += I.h;
+    Ic.Io += I.Io;
+    // B_i = 1/2 (A + A^T + (I v) xbar*) with A = (v x*) I:
+    //   A = [[w] Io - [vl][h], [w][h] + m [vl]; -[w][h], m [w]],
+    //   (f xbar*) = -[[n] [f]; [f] 0] for f = [n; f].
     const Vec6& v = data.v[i];
-    const Mat6 I = inertia_matrix(body);
-    Mat6 crf;
-    crf << skew(v.head<3>()), skew(v.tail<3>()), Mat3::Zero(), skew(v.head<3>());
-    tmp.noalias() = crf * I;
-    const Vec6 hv = inertia_times(body, v);
-    Mat6 icrf;
-    const Mat3 Fn = -skew(hv.head<3>()), Ff = -skew(hv.tail<3>());
-    icrf << Fn, Ff, Ff, Mat3::Zero();
-    Bc += 0.5 * (tmp + tmp.transpose() + icrf);
+    const Mat3 W = skew(v.head<3>()), V = skew(v.tail<3>()), H = skew(I.h);
+    Mat3 A11, A12, A21;
+    A11.noalias() = W * I.Io;
+    A11.noalias() -= V * H;
+    A12.noalias() = W * H;
+    A21 = -A12;
+    A12 += I.m * V;
+    const Vec6 hv = inertia_times(I, v);
+    const Mat3 Hn = skew(hv.head<3>()), Hf = skew(hv.tail<3>());
+    Bc.topLeftCorner<3, 3>() += 0.5 * (A11 + A11.transpose() - Hn);
+    Bc.topRightCorner<3, 3>() += 0.5 * (A12 + A21.transpose() - Hf);
+    Bc.bottomLeftCorner<3, 3>() += 0.5 * (A21 + A12.transpose() - Hf);
+    // (A22 = m [w] is skew: no contribution.)
 
     const int si = s_index(segs[i]);
-    Vec6 f1;
-    f1.noalias() = Ic * data.s_dot[i];
+    Vec6 f1 = inertia_times(Ic, data.s_dot[i]);
     f1 += Bc.col(si);
-    Vec6 f2 = Ic.col(si);
+    Vec6 f2 = composite_times_s(Ic, segs[i].prismatic);
     Vec6 f3 = Bc.row(si).transpose();
     C(i, i) = f1[si];
     for (int j = i - 1; j >= 0; --j) {
@@ -607,11 +582,12 @@ void forward_dynamics(const RigidBodyModel& model, RigidBodyData& data,
   data.tmp2 = tau - data.tmp0 - data.tmp1;
   if (tau_ext.size() != 0) data.tmp2 += tau_ext;
   crba(model, data, data.D);
-  if (!cholesky_in_place(data.D)) {
+  data.llt.compute(data.D);
+  if (data.llt.info() != Eigen::Success) {
     qdd.setConstant(std::numeric_limits<double>::quiet_NaN());
     return;
   }
-  cholesky_solve(data.D, data.tmp2);
+  data.llt.solveInPlace(data.tmp2);
   qdd = data.tmp2;
 }
 

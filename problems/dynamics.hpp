@@ -8,8 +8,9 @@
 //   inverse_dynamics  RNEA: tau = D q'' + C q' + G (no friction)
 //   mass_matrix       CRBA: D(q), symmetric positive definite
 //   coriolis_matrix   C(q, q') with D' - 2C skew-symmetric (Christoffel form), so that
-//                     C q' equals the RNEA velocity terms and P' = tau - tau_f - tau_ext + C^T q' - G
-//                     holds for the generalized momentum P = D q'
+//                     C q' equals the RNEA velocity terms and
+//                     P' = tau - tau_f + tau_ext + C^T q' - G holds for the generalized
+//                     momentum P = D q' (tau_ext as in forward_dynamics)
 //   gravity_torque    G(q)
 //   friction_torque   per joint: Coulomb + viscous + optional Stribeck, smoothed sign
 //   forward_dynamics  q'' = D^-1 (tau - C q' - G - tau_f)
@@ -33,12 +34,13 @@
 namespace trajcal {
 
 // tau_f(v) = (Fc + (Fs - Fc) exp(-(v/vs)^2)) tanh(v / v_eps) + Fv v. Fs = 0 means no Stribeck
-// term (then the Coulomb level is Fc). Every coefficient >= 0.
+// term (then the Coulomb level is Fc); v_eps = 0 means the hard sign (0 at v = 0). Every
+// coefficient >= 0.
 struct JointFriction {
-  double coulomb = 0.0;            // Fc [N m]
-  double viscous = 0.0;            // Fv [N m s/rad]
-  double stribeck = 0.0;           // Fs [N m], static (breakaway) level; 0 = none
-  double stribeck_velocity = 0.1;  // vs [rad/s]
+  double coulomb = 0.0;              // Fc [N m]
+  double viscous = 0.0;              // Fv [N m s/rad]
+  double stribeck = 0.0;             // Fs [N m], static (breakaway) level; 0 = none
+  double stribeck_velocity = 0.1;    // vs [rad/s]
   double smoothing_velocity = 1e-3;  // v_eps [rad/s] of the smoothed sign
 };
 
@@ -90,14 +92,15 @@ class RigidBodyModel {
 
 struct RigidBodyData {
   explicit RigidBodyData(const RigidBodyModel& model);
-  // Scratch (sized once): spatial velocities / accelerations / forces per body, composite
-  // inertias, the mass matrix factorisation, temporaries.
-  std::vector<Eigen::Isometry3d> frame;  // base -> body frame at the last evaluated q
-  std::vector<Eigen::Matrix3d> rotation;      // parent body -> body (R_origin Rz(q))
-  std::vector<Eigen::Vector3d> translation;   // body origin in the parent body frame
+  // Scratch (sized once): spatial velocities / accelerations / forces per body (body
+  // coordinates, [angular; linear]), composite terms, the mass matrix factorisation,
+  // temporaries.
+  std::vector<Eigen::Isometry3d> frame;      // base -> body frame at the last evaluated q
+  std::vector<Eigen::Matrix3d> rotation;     // parent body -> body (R_origin Rz(q))
+  std::vector<Eigen::Vector3d> translation;  // body origin in the parent body frame
   std::vector<Eigen::Matrix<double, 6, 1>> v, a, f;
-  std::vector<Eigen::Matrix<double, 6, 1>> s_dot;  // d/dt of the joint's motion subspace
-  std::vector<Eigen::Matrix<double, 6, 6>> composite;
+  std::vector<Eigen::Matrix<double, 6, 1>> s_dot;      // d/dt of the joint's motion subspace
+  std::vector<Eigen::Matrix<double, 6, 6>> composite;  // coriolis_matrix: sum_{k >= i} B_k
   Eigen::MatrixXd D, C;
   Eigen::VectorXd tmp0, tmp1, tmp2;
   Eigen::LLT<Eigen::MatrixXd> llt;
@@ -107,7 +110,8 @@ struct RigidBodyData {
 void inverse_dynamics(const RigidBodyModel& model, RigidBodyData& data,
                       const Eigen::Ref<const Eigen::VectorXd>& q,
                       const Eigen::Ref<const Eigen::VectorXd>& qd,
-                      const Eigen::Ref<const Eigen::VectorXd>& qdd, Eigen::Ref<Eigen::VectorXd> tau);
+                      const Eigen::Ref<const Eigen::VectorXd>& qdd,
+                      Eigen::Ref<Eigen::VectorXd> tau);
 void mass_matrix(const RigidBodyModel& model, RigidBodyData& data,
                  const Eigen::Ref<const Eigen::VectorXd>& q, Eigen::Ref<Eigen::MatrixXd> D);
 void coriolis_matrix(const RigidBodyModel& model, RigidBodyData& data,
@@ -118,8 +122,8 @@ void gravity_torque(const RigidBodyModel& model, RigidBodyData& data,
 void friction_torque(const RigidBodyModel& model, const Eigen::Ref<const Eigen::VectorXd>& qd,
                      Eigen::Ref<Eigen::VectorXd> tau_f);
 // q'' = D^-1 (tau - C q' - G - tau_f + tau_ext); tau_ext may be empty (size 0) for none.
-// qdd may alias tau. If D is not positive definite (a chain part without mass or inertia about
-// its joint axis), qdd is set to NaN.
+// qdd may alias tau. Leaves D(q) in data.D and its factorisation in data.llt. If D is not
+// positive definite (a chain part without mass or inertia about its joint axis), qdd is NaN.
 void forward_dynamics(const RigidBodyModel& model, RigidBodyData& data,
                       const Eigen::Ref<const Eigen::VectorXd>& q,
                       const Eigen::Ref<const Eigen::VectorXd>& qd,

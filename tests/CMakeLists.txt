@@ -68,6 +68,15 @@ foreach(source IN LISTS TRAJCAL_SOLVER_TESTS)
   trajcal_add_test(solvers_${stem} ${source} LIBS trajcal::solvers)
 endforeach()
 
+# Calibration (tests/calibration/test_*.cpp mirrors calibration/*.cpp); the tendon tests
+# generate their logs with the PCR simulator of planners/.
+file(GLOB TRAJCAL_CALIBRATION_TESTS CONFIGURE_DEPENDS
+     ${CMAKE_CURRENT_SOURCE_DIR}/calibration/test_*.cpp)
+foreach(source IN LISTS TRAJCAL_CALIBRATION_TESTS)
+  get_filename_component(stem ${source} NAME_WE)
+  trajcal_add_test(calibration_${stem} ${source} LIBS trajcal::calibration trajcal::planners)
+endforeach()
+
 # Planners (tests/planners/test_*.cpp mirrors planners/*.cpp).
 file(GLOB TRAJCAL_PLANNER_TESTS CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/planners/test_*.cpp)
 foreach(source IN LISTS TRAJCAL_PLANNER_TESTS)
@@ -106,4 +115,11 @@ if(TARGET trajcal_batch AND EXISTS ${CMAKE_CURRENT_SOURCE_DIR}/apps/test_batch_r
   target_compile_definitions(apps_test_batch_runner PRIVATE
     TRAJCAL_MPI_PROBE="$<TARGET_FILE:apps_mpi_batch_probe>")
   add_dependencies(apps_test_batch_runner apps_mpi_batch_probe)
+endif()
+
+# The dynamics tests integrate free motion with CVODE (energy conservation).
+if(TARGET problems_test_dynamics)
+  find_package(SUNDIALS REQUIRED)
+  target_link_libraries(problems_test_dynamics PRIVATE SUNDIALS::cvode SUNDIALS::nvecserial
+                        SUNDIALS::sunmatrixdense SUNDIALS::sunlinsoldense)
 endif()
