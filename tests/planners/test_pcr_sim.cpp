@@ -132,7 +132,7 @@ TEST(PcrSim, LostTrackerEndsTheRunWithItsTerminationCause) {
   EXPECT_NE(r.message.find(to_string(PcrTermination::TrackerLost)), std::string::npos) << r.message;
 }
 
-TEST(PcrSim, TendonDeadBandCostsTheBaselineAccuracy) {
+TEST(PcrSim, ModelBasedControllerCompletesWithATendonDeadBand) {
   const PcrModel model(load_pcr("pcr"));
   PcrSimParameters p = quick(PcrControllerKind::ModelBased);
   p.plant.friction_force = 0.0;
