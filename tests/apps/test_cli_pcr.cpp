@@ -1,7 +1,6 @@
 // End-to-end tests of `trajcal pcr ik | fk | track`: JSON contents, agreement between the
 // commands, the bad-input contract (exit 2, one error line naming what and where), logs.
 #include <gtest/gtest.h>
-#include <unistd.h>
 
 #include <cmath>
 #include <filesystem>
@@ -18,25 +17,10 @@ namespace {
 using trajcal::test::CliResult;
 using trajcal::test::expect_bad_input_result;
 
-struct Scratch {
-  fs::path path;
-  Scratch() {
-    path = fs::temp_directory_path() / ("trajcal_cli_pcr_test_" + std::to_string(::getpid()));
-    fs::remove_all(path);
-    fs::create_directories(path);
-  }
-  ~Scratch() {
-    std::error_code ec;
-    fs::remove_all(path, ec);
-  }
-};
-Scratch& scratch() {
-  static Scratch s;
-  return s;
-}
+const fs::path& scratch_path() { return trajcal::test::cli_scratch_dir("cli_pcr_test"); }
 
 CliResult run(const std::string& args) {
-  return trajcal::test::run_cli(TRAJCAL_BINARY, args, scratch().path);
+  return trajcal::test::run_cli(TRAJCAL_BINARY, args, scratch_path());
 }
 
 nlohmann::json json_of(const CliResult& r) {
@@ -83,7 +67,7 @@ TEST(CliPcr, FkRejectsWrongCountsAndAnglesBeyondTheLimit) {
 }
 
 TEST(CliPcr, TrackPrintsTheTableAndWritesOneLogPerRun) {
-  const fs::path logs = scratch().path / "logs";
+  const fs::path logs = scratch_path() / "logs";
   const CliResult r =
       run("pcr track --robot pcr --traj hline --controller pid,model --period 0.1 "
           "--json --log " +
@@ -104,11 +88,11 @@ TEST(CliPcr, TrackPrintsTheTableAndWritesOneLogPerRun) {
 }
 
 TEST(CliPcr, TrackRejectsReferencesThatLeaveTheWorkspace) {
-  const fs::path csv = scratch().path / "far.csv";
+  const fs::path csv = scratch_path() / "far.csv";
   std::ofstream(csv) << "x,y\n0.20,0.20\n0.25,0.30\n0.25,0.85\n0.30,0.30\n";
   const CliResult r = run("pcr track --robot pcr --controller pid --traj " + csv.string());
   expect_bad_input_result(r, "waypoint 2 (0.2500, 0.8500) is out of reach of arm 0");
-  const fs::path bad = scratch().path / "bad.csv";
+  const fs::path bad = scratch_path() / "bad.csv";
   std::ofstream(bad) << "x,y\n0.20,0.20\n0.25,oops\n";
   expect_bad_input_result(run("pcr track --robot pcr --traj " + bad.string()), "bad.csv:3");
   expect_bad_input_result(run("pcr track --robot pcr --traj spiral"), "spiral");

@@ -3,6 +3,7 @@
 // and stderr, with stdin closed.
 #include <gtest/gtest.h>
 #include <sys/wait.h>
+#include <unistd.h>
 
 #include <cstdlib>
 #include <filesystem>
@@ -36,6 +37,26 @@ inline CliResult run_cli(const std::string& binary, const std::string& args,
   r.out = read_text_file(out);
   r.err = read_text_file(err);
   return r;
+}
+
+// One scratch folder per test process (<tmp>/trajcal_<name>_<pid>), created fresh on first use
+// and removed at exit.
+inline const std::filesystem::path& cli_scratch_dir(const std::string& name) {
+  struct Dir {
+    std::filesystem::path path;
+    explicit Dir(const std::string& n) {
+      path = std::filesystem::temp_directory_path() /
+             ("trajcal_" + n + "_" + std::to_string(::getpid()));
+      std::filesystem::remove_all(path);
+      std::filesystem::create_directories(path);
+    }
+    ~Dir() {
+      std::error_code ec;
+      std::filesystem::remove_all(path, ec);
+    }
+  };
+  static const Dir dir(name);
+  return dir.path;
 }
 
 inline int count_lines(const std::string& s) {
