@@ -60,6 +60,8 @@ bench: build
 	$(TRAJCAL) ik-bench --robot medarm --dual --samples 1000 --solvers ceres,ipopt
 	$(BUILD_DIR)/benches/bench_pcr
 	$(TRAJCAL) pcr track --robot pcr --traj all --controller cc,pid,model --log $(BUILD_DIR)/pcr_logs
+	$(BUILD_DIR)/benches/bench_observer
+	$(TRAJCAL) observe examples/scenarios/two_link_collision.yaml
 	$(BUILD_DIR)/benches/bench_collision
 	@if [ -f $(MBM_PROBLEMS) ]; then \
 	  $(MBM) --no-baseline && \

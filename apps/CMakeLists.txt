@@ -10,6 +10,7 @@ add_executable(trajcal
   cmd_plan.cpp
   cmd_batch.cpp
   cmd_pcr.cpp
+  cmd_observe.cpp
 )
 target_link_libraries(trajcal PRIVATE trajcal_batch trajcal::hardware trajcal_kdl_baseline trajcal_moveit_baseline nlohmann_json::nlohmann_json CLI11::CLI11 yaml-cpp)
 set_target_properties(trajcal PROPERTIES RUNTIME_OUTPUT_DIRECTORY ${CMAKE_BINARY_DIR}/bin)

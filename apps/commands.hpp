@@ -17,5 +17,6 @@ Runner register_plan(CLI::App& app);
 Runner register_batch(CLI::App& app);
 Runner register_srdf(CLI::App& app);
 Runner register_pcr(CLI::App& app);
+Runner register_observe(CLI::App& app);
 
 }  // namespace trajcal::cli

@@ -39,21 +39,16 @@ foreach(test IN LISTS TRAJCAL_PROBLEM_TESTS)
   trajcal_add_test(problems_${test} problems/${test}.cpp)
 endforeach()
 
-# End-to-end tests of the command-line program (tests/apps), when it is part of the build.
-if(TARGET trajcal AND EXISTS ${CMAKE_CURRENT_SOURCE_DIR}/apps/test_cli.cpp)
-  trajcal_add_test(apps_test_cli apps/test_cli.cpp LIBS nlohmann_json::nlohmann_json)
-  target_compile_definitions(apps_test_cli PRIVATE TRAJCAL_BINARY="$<TARGET_FILE:trajcal>")
-  add_dependencies(apps_test_cli trajcal)
-endif()
-if(TARGET trajcal AND EXISTS ${CMAKE_CURRENT_SOURCE_DIR}/apps/test_cli_pcr.cpp)
-  trajcal_add_test(apps_test_cli_pcr apps/test_cli_pcr.cpp LIBS nlohmann_json::nlohmann_json)
-  target_compile_definitions(apps_test_cli_pcr PRIVATE TRAJCAL_BINARY="$<TARGET_FILE:trajcal>")
-  add_dependencies(apps_test_cli_pcr trajcal)
-endif()
-if(TARGET trajcal AND EXISTS ${CMAKE_CURRENT_SOURCE_DIR}/apps/test_cli_plan.cpp)
-  trajcal_add_test(apps_test_cli_plan apps/test_cli_plan.cpp LIBS nlohmann_json::nlohmann_json)
-  target_compile_definitions(apps_test_cli_plan PRIVATE TRAJCAL_BINARY="$<TARGET_FILE:trajcal>")
-  add_dependencies(apps_test_cli_plan trajcal)
+# End-to-end tests of the command-line program (tests/apps/test_cli*.cpp run the built
+# `trajcal` binary), when it is part of the build.
+if(TARGET trajcal)
+  file(GLOB TRAJCAL_CLI_TESTS CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/apps/test_cli*.cpp)
+  foreach(source IN LISTS TRAJCAL_CLI_TESTS)
+    get_filename_component(stem ${source} NAME_WE)
+    trajcal_add_test(apps_${stem} ${source} LIBS nlohmann_json::nlohmann_json)
+    target_compile_definitions(apps_${stem} PRIVATE TRAJCAL_BINARY="$<TARGET_FILE:trajcal>")
+    add_dependencies(apps_${stem} trajcal)
+  endforeach()
 endif()
 
 trajcal_add_test(problems_test_fast_math problems/test_fast_math.cpp)
@@ -75,6 +70,14 @@ file(GLOB TRAJCAL_CALIBRATION_TESTS CONFIGURE_DEPENDS
 foreach(source IN LISTS TRAJCAL_CALIBRATION_TESTS)
   get_filename_component(stem ${source} NAME_WE)
   trajcal_add_test(calibration_${stem} ${source} LIBS trajcal::calibration trajcal::planners)
+endforeach()
+
+# Hardware (tests/hardware/test_*.cpp mirrors hardware/*.cpp): CAN transports, protocols,
+# simulated drives, the executor; nothing needs real CAN hardware.
+file(GLOB TRAJCAL_HARDWARE_TESTS CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/hardware/test_*.cpp)
+foreach(source IN LISTS TRAJCAL_HARDWARE_TESTS)
+  get_filename_component(stem ${source} NAME_WE)
+  trajcal_add_test(hardware_${stem} ${source} LIBS trajcal::hardware)
 endforeach()
 
 # Planners (tests/planners/test_*.cpp mirrors planners/*.cpp).

@@ -1,11 +1,10 @@
 // Rigid-body dynamics (problems/dynamics.cpp): RNEA, CRBA, the Christoffel Coriolis matrix,
 // gravity, friction, forward dynamics, energy and the O(n) momentum terms.
 //  * against KDL (ChainIdSolver_RNE, ChainDynParam) on medarm's left arm, the two-link arm,
-//    Baxter's and YuMi's left arms (when ../shared is there), 200 random states each. Our KDL
-//    conversion (tests/support/kdl_from_urdf) carries no inertias, so the KDL chains here get
-//    theirs from urdfdom the way kdl_parser does it, each in its segment's tip (= link) frame,
-//    plus the links hanging off the chain on fixed joints (the medarm head, Baxter's fingers),
-//    folded in with KDL's own RigidBodyInertia transform.
+//    Baxter's and YuMi's left arms (when ../shared is there), 200 random states each. The KDL
+//    chains (tests/support kdl_dynamic_chain) get their inertias from urdfdom the way
+//    kdl_parser does it, plus the links hanging off the chain on fixed joints (the medarm head,
+//    Baxter's fingers), folded in with KDL's own RigidBodyInertia transform.
 //  * closed-form 2-link planar arm (Spong's D, C, G);
 //  * properties: D symmetric positive definite, D' - 2C skew, C equals the Christoffel symbols
 //    of finite-difference dD/dq, C q' = RNEA velocity terms, G = dV/dq, T = q'^T D q' / 2,
@@ -17,7 +16,6 @@
 #include <nvector/nvector_serial.h>
 #include <sunlinsol/sunlinsol_dense.h>
 #include <sunmatrix/sunmatrix_dense.h>
-#include <urdf_parser/urdf_parser.h>
 
 #include <Eigen/Eigenvalues>
 #include <cmath>
@@ -97,52 +95,6 @@ std::optional<Arm> load_arm(const ArmCase& c) {
   arm.robot = load_robot(name);
   arm.model = std::make_shared<RigidBodyModel>(*arm.robot.model, c.base, c.tip);
   return arm;
-}
-
-// kdl_parser's urdf::Inertial -> KDL::RigidBodyInertia (in the link frame).
-KDL::RigidBodyInertia to_kdl(const urdf::Inertial& in) {
-  const urdf::Pose& o = in.origin;
-  const KDL::Frame F(
-      KDL::Rotation::Quaternion(o.rotation.x, o.rotation.y, o.rotation.z, o.rotation.w),
-      KDL::Vector(o.position.x, o.position.y, o.position.z));
-  const KDL::RotationalInertia I(in.ixx, in.iyy, in.izz, in.ixy, in.ixz, in.iyz);
-  const KDL::RigidBodyInertia rotated = F.M * KDL::RigidBodyInertia(0, KDL::Vector::Zero(), I);
-  return KDL::RigidBodyInertia(in.mass, F.p, rotated.getRotationalInertia());
-}
-
-KDL::Frame to_kdl(const urdf::Pose& o) {
-  return KDL::Frame(
-      KDL::Rotation::Quaternion(o.rotation.x, o.rotation.y, o.rotation.z, o.rotation.w),
-      KDL::Vector(o.position.x, o.position.y, o.position.z));
-}
-
-// Inertia of `link` plus every link hanging off it on fixed joints, except the subtree of
-// `skip` (the next chain link), in the link's frame.
-KDL::RigidBodyInertia fixed_subtree_inertia(const urdf::Link& link, const std::string& skip) {
-  KDL::RigidBodyInertia I = link.inertial ? to_kdl(*link.inertial) : KDL::RigidBodyInertia::Zero();
-  for (const urdf::LinkSharedPtr& child : link.child_links) {
-    if (child->name == skip || child->parent_joint->type != urdf::Joint::FIXED) continue;
-    I = I + to_kdl(child->parent_joint->parent_to_joint_origin_transform) *
-                fixed_subtree_inertia(*child, "");
-  }
-  return I;
-}
-
-// The KDL chain base -> tip with link inertias (and fixed side branches) attached.
-KDL::Chain kdl_dynamic_chain(const std::string& urdf_file, const std::string& base,
-                             const std::string& tip) {
-  const KDL::Chain bare = kdl_chain(kdl_tree_from_urdf_file(urdf_file), base, tip);
-  const urdf::ModelInterfaceSharedPtr urdf = urdf::parseURDFFile(urdf_file);
-  KDL::Chain out;
-  for (unsigned s = 0; s < bare.getNrOfSegments(); ++s) {
-    const KDL::Segment& seg = bare.getSegment(s);
-    const std::string next =
-        s + 1 < bare.getNrOfSegments() ? bare.getSegment(s + 1).getName() : std::string();
-    const urdf::LinkConstSharedPtr link = urdf->getLink(seg.getName());
-    out.addSegment(KDL::Segment(seg.getName(), seg.getJoint(), seg.getFrameToTip(),
-                                fixed_subtree_inertia(*link, next)));
-  }
-  return out;
 }
 
 struct RandomState {

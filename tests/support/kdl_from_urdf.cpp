@@ -36,6 +36,26 @@ KDL::Joint to_kdl(const urdf::Joint& joint, const KDL::Frame& F_parent_jnt) {
   }
 }
 
+// kdl_parser's urdf::Inertial -> KDL::RigidBodyInertia in the link frame.
+KDL::RigidBodyInertia to_kdl(const urdf::Inertial& in) {
+  const KDL::Frame F = to_kdl(in.origin);
+  const KDL::RotationalInertia I(in.ixx, in.iyy, in.izz, in.ixy, in.ixz, in.iyz);
+  const KDL::RigidBodyInertia rotated = F.M * KDL::RigidBodyInertia(0, KDL::Vector::Zero(), I);
+  return KDL::RigidBodyInertia(in.mass, F.p, rotated.getRotationalInertia());
+}
+
+// Inertia of `link` plus every link hanging off it on fixed joints, except the subtree of
+// `skip` (the next chain link), in the link's frame.
+KDL::RigidBodyInertia fixed_subtree_inertia(const urdf::Link& link, const std::string& skip) {
+  KDL::RigidBodyInertia I = link.inertial ? to_kdl(*link.inertial) : KDL::RigidBodyInertia::Zero();
+  for (const urdf::LinkSharedPtr& child : link.child_links) {
+    if (child->name == skip || child->parent_joint->type != urdf::Joint::FIXED) continue;
+    I = I + to_kdl(child->parent_joint->parent_to_joint_origin_transform) *
+                fixed_subtree_inertia(*child, "");
+  }
+  return I;
+}
+
 void add_children(const urdf::Link& link, KDL::Tree& tree) {
   for (const urdf::LinkSharedPtr& child : link.child_links) {
     const urdf::JointSharedPtr& joint = child->parent_joint;
@@ -144,6 +164,23 @@ KDL::Chain kdl_chain_from_dh(const trajcal::DhTable& table) {
     }
   }
   return chain;
+}
+
+KDL::Chain kdl_dynamic_chain(const std::string& urdf_file, const std::string& base_link,
+                             const std::string& tip_link) {
+  const KDL::Chain bare = kdl_chain(kdl_tree_from_urdf_file(urdf_file), base_link, tip_link);
+  const urdf::ModelInterfaceSharedPtr urdf = urdf::parseURDFFile(urdf_file);
+  if (!urdf) throw std::runtime_error("kdl_from_urdf: urdfdom rejects " + urdf_file);
+  KDL::Chain out;
+  for (unsigned s = 0; s < bare.getNrOfSegments(); ++s) {
+    const KDL::Segment& seg = bare.getSegment(s);
+    const std::string next =
+        s + 1 < bare.getNrOfSegments() ? bare.getSegment(s + 1).getName() : std::string();
+    const urdf::LinkConstSharedPtr link = urdf->getLink(seg.getName());
+    out.addSegment(KDL::Segment(seg.getName(), seg.getJoint(), seg.getFrameToTip(),
+                                fixed_subtree_inertia(*link, next)));
+  }
+  return out;
 }
 
 }  // namespace trajcal::test

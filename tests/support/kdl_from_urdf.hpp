@@ -30,6 +30,12 @@ KDL::Tree kdl_tree_from_urdf_string(const std::string& xml);
 KDL::Chain kdl_chain(const KDL::Tree& tree, const std::string& base_link,
                      const std::string& tip_link);
 
+// kdl_chain with every segment's inertia from the URDF inertials (kdl_parser's conversion), the
+// links hanging off the chain on fixed joints folded into their parent: for KDL's dynamics
+// solvers (ChainDynParam, ChainIdSolver_RNE, ChainExternalWrenchEstimator).
+KDL::Chain kdl_dynamic_chain(const std::string& urdf_file, const std::string& base_link,
+                             const std::string& tip_link);
+
 // Folds fixed segments into their moving neighbours so the chain has exactly one segment per
 // joint (plus one fixed segment only when the chain has no joints at all): KDL's fastest form,
 // used as the fair baseline in the benchmarks. Same kinematics as the input chain.
