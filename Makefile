@@ -68,6 +68,9 @@ bench: build
 	  $(MBM) --limit $(MBM_LIMIT) && \
 	  $(MBM) --limit $(MBM_LIMIT) --baseline-range 0.5; \
 	else echo "bench: $(MBM_PROBLEMS) not found; skipping MotionBenchMaker"; fi
+	$(BUILD_DIR)/benches/bench_learned_fk
+	$(TRAJCAL) calibrate arm --robot seed-arm --data examples/calibration/seed_arm_tracker.csv --out $(BUILD_DIR)/calibration/arm
+	$(TRAJCAL) calibrate tendons --robot pcr --logs examples/pcr_logs --model rod --out $(BUILD_DIR)/calibration/tendons
 
 # AddressSanitizer + UBSan build and test run in its own folder.
 sanitize:

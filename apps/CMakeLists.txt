@@ -11,6 +11,10 @@ add_executable(trajcal
   cmd_batch.cpp
   cmd_pcr.cpp
   cmd_observe.cpp
+  cmd_calibrate.cpp
+  cmd_calibrate_arm.cpp
+  cmd_calibrate_tendons.cpp
+  cmd_learn_fk.cpp
 )
 target_link_libraries(trajcal PRIVATE trajcal_batch trajcal::hardware trajcal_kdl_baseline trajcal_moveit_baseline nlohmann_json::nlohmann_json CLI11::CLI11 yaml-cpp)
 set_target_properties(trajcal PROPERTIES RUNTIME_OUTPUT_DIRECTORY ${CMAKE_BINARY_DIR}/bin)

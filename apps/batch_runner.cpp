@@ -37,6 +37,7 @@
 #include <mpi.h>
 
 #include "problems/error.hpp"
+#include "problems/text_files.hpp"
 
 namespace fs = std::filesystem;
 using ojson = nlohmann::ordered_json;
@@ -166,20 +167,6 @@ std::string errno_text(int err) {
   return std::error_code(err, std::generic_category()).message();
 }
 
-// A suffix no other writer (thread, process, host) uses at the same time.
-std::string unique_suffix() {
-  static std::mutex mutex;
-  static std::mt19937_64 rng{std::random_device{}() ^
-                             static_cast<uint64_t>(Clock::now().time_since_epoch().count())};
-  static uint64_t counter = 0;
-  std::lock_guard<std::mutex> lock(mutex);
-  char buffer[64];
-  std::snprintf(buffer, sizeof buffer, "%ld-%llu-%08llx", static_cast<long>(::getpid()),
-                static_cast<unsigned long long>(++counter),
-                static_cast<unsigned long long>(rng() & 0xffffffffu));
-  return buffer;
-}
-
 void write_all(int fd, const std::string& data, const std::string& what) {
   size_t done = 0;
   while (done < data.size()) {
@@ -192,32 +179,8 @@ void write_all(int fd, const std::string& data, const std::string& what) {
   }
 }
 
-// Writes `content` to a temp file next to `target` (".NAME.tmp-..."), syncs it and renames it
-// over `target`: readers see the old file or the whole new one, never a part.
 void write_file_atomic(const fs::path& target, const std::string& content) {
-  const fs::path temp =
-      target.parent_path() / ("." + target.filename().string() + ".tmp-" + unique_suffix());
-  const int fd = ::open(temp.c_str(), O_WRONLY | O_CREAT | O_EXCL | O_CLOEXEC, 0644);
-  if (fd < 0) throw Error("cannot write " + temp.string() + ": " + errno_text(errno));
-  try {
-    write_all(fd, content, temp.string());
-    if (::fsync(fd) != 0) throw Error("cannot write " + temp.string() + ": " + errno_text(errno));
-  } catch (...) {
-    ::close(fd);
-    ::unlink(temp.c_str());
-    throw;
-  }
-  if (::close(fd) != 0) {
-    const int err = errno;
-    ::unlink(temp.c_str());
-    throw Error("cannot write " + temp.string() + ": " + errno_text(err));
-  }
-  if (::rename(temp.c_str(), target.c_str()) != 0) {
-    const int err = errno;
-    ::unlink(temp.c_str());
-    throw Error("cannot rename " + temp.string() + " to " + target.string() + ": " +
-                errno_text(err));
-  }
+  write_file_atomically(target.string(), content);
 }
 
 std::optional<std::string> read_text(const fs::path& path) {

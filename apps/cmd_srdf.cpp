@@ -10,6 +10,7 @@
 #include "apps/commands.hpp"
 #include "planners/collision.hpp"
 #include "problems/error.hpp"
+#include "problems/text_files.hpp"
 
 namespace trajcal::cli {
 namespace {
@@ -32,12 +33,7 @@ int run_srdf(const SrdfOptions& o) {
   if (o.out.empty()) {
     std::cout << xml;
   } else {
-    const std::string tmp = o.out + ".tmp";
-    {
-      std::ofstream f(tmp);
-      if (!(f << xml)) throw Error(o.out + ": cannot write");
-    }
-    std::filesystem::rename(tmp, o.out);
+    write_file_atomically(o.out, xml);
   }
   if (o.json) {
     nlohmann::json j = {{"robot", robot.name},

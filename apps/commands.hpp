@@ -18,5 +18,7 @@ Runner register_batch(CLI::App& app);
 Runner register_srdf(CLI::App& app);
 Runner register_pcr(CLI::App& app);
 Runner register_observe(CLI::App& app);
+Runner register_calibrate(CLI::App& app);
+Runner register_learn_fk(CLI::App& app);
 
 }  // namespace trajcal::cli

@@ -16,7 +16,7 @@ int main(int argc, char** argv) {
   std::vector<std::pair<CLI::App*, Runner>> runners;  // in registration order
   for (auto reg : {register_info, register_fk, register_ik, register_ik_bench, register_traj,
                    register_mbm, register_plan, register_batch, register_srdf, register_pcr,
-                   register_observe, register_robots}) {
+                   register_calibrate, register_learn_fk, register_observe, register_robots}) {
     Runner run = reg(app);
     runners.emplace_back(app.get_subcommands({}).back(), run);
   }

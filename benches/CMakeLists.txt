@@ -20,6 +20,9 @@ target_link_libraries(bench_collision PRIVATE trajcal_moveit_baseline trajcal_te
 add_executable(bench_pcr bench_pcr.cpp)
 target_link_libraries(bench_pcr PRIVATE trajcal::planners benchmark::benchmark)
 
+add_executable(bench_learned_fk bench_learned_fk.cpp)
+target_link_libraries(bench_learned_fk PRIVATE trajcal::calibration benchmark::benchmark)
+
 add_executable(bench_observer bench_observer.cpp)
 target_link_libraries(bench_observer PRIVATE trajcal::planners trajcal_test_support
                       benchmark::benchmark)

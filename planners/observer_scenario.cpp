@@ -14,6 +14,7 @@
 
 #include "problems/error.hpp"
 #include "problems/robot.hpp"
+#include "problems/text_files.hpp"
 #include "problems/waypoints_csv.hpp"
 #include "problems/yaml_location.hpp"
 
@@ -1107,10 +1108,8 @@ nlohmann::json observer_scenario_json(const ObserverScenario& s, const ObserverS
 void write_observer_residual_csv(const ObserverScenario& s, const ObserverScenarioResult& r,
                                  const std::string& path) {
   const ObserverSimulationResult& run = r.run;
-  const std::string tmp = path + ".part";
   {
-    std::ofstream out(tmp);
-    if (!out) throw Error(path + ": cannot write the CSV file");
+    std::ostringstream out;
     out << "t";
     for (const char* prefix : {"q_", "qd_", "tau_", "tau_ext_"})
       for (const std::string& j : s.joint_names) out << "," << prefix << j;
@@ -1135,18 +1134,7 @@ void write_observer_residual_csv(const ObserverScenario& s, const ObserverScenar
       for (const Eigen::MatrixXd& m : run.r_continuous) put(m);
       out << "\n";
     }
-    out.flush();
-    if (!out) {
-      std::error_code ec;
-      fs::remove(tmp, ec);
-      throw Error(path + ": write failed");
-    }
-  }
-  std::error_code ec;
-  fs::rename(tmp, path, ec);
-  if (ec) {
-    fs::remove(tmp, ec);
-    throw Error(path + ": cannot rename the finished CSV into place");
+    write_file_atomically(path, out.str());
   }
 }
 

@@ -8,6 +8,7 @@
 #include <random>
 
 #include "problems/error.hpp"
+#include "problems/text_files.hpp"
 
 namespace trajcal {
 
@@ -531,10 +532,8 @@ PcrTrackResult run_pcr_repetition(const PcrModel& model, const PcrRepetitionTask
 // --------------------------------------------------------------------------------------
 
 void write_pcr_log_csv(const PcrTrackResult& result, const std::string& path) {
-  const std::string tmp = path + ".tmp";
   {
-    std::ofstream out(tmp);
-    if (!out) throw Error("cannot write " + tmp);
+    std::ostringstream out;
     const int n = result.log.empty() ? 0 : static_cast<int>(result.log.front().motor_angle.size());
     out << "t_s,state,motor_mode,goal_x_m,goal_y_m,ee_x_m,ee_y_m,ee_measured_x_m,ee_measured_y_m";
     for (int i = 0; i < n; ++i)
@@ -557,12 +556,7 @@ void write_pcr_log_csv(const PcrTrackResult& result, const std::string& path) {
           out << "," << num(v);
       out << "\n";
     }
-    out.flush();
-    if (!out) throw Error("error writing " + tmp);
-  }
-  if (std::rename(tmp.c_str(), path.c_str()) != 0) {
-    std::remove(tmp.c_str());
-    throw Error("cannot rename " + tmp + " to " + path);
+    write_file_atomically(path, out.str());
   }
 }
 

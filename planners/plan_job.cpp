@@ -21,6 +21,7 @@
 #include "problems/error.hpp"
 #include "problems/ik_problem.hpp"
 #include "problems/pose_text.hpp"
+#include "problems/text_files.hpp"
 #include "problems/yaml_location.hpp"
 #include "solvers/ik_solver.hpp"
 
@@ -1291,30 +1292,6 @@ std::string smooth(const PlanJob& job, MotionPlanner& planner, std::vector<Eigen
   }
 }
 
-void write_atomically(const fs::path& path, const std::string& content) {
-  static std::atomic<unsigned> counter{0};
-  const fs::path tmp =
-      path.parent_path() / ("." + path.filename().string() + ".part-" + std::to_string(::getpid()) +
-                            "-" + std::to_string(counter++));
-  {
-    std::ofstream out(tmp, std::ios::binary);
-    if (!out) throw Error(path.string() + ": cannot write output file");
-    out << content;
-    out.flush();
-    if (!out) {
-      std::error_code ec;
-      fs::remove(tmp, ec);
-      throw Error(path.string() + ": write failed");
-    }
-  }
-  std::error_code ec;
-  fs::rename(tmp, path, ec);
-  if (ec) {
-    fs::remove(tmp, ec);
-    throw Error(path.string() + ": cannot rename the temporary file into place");
-  }
-}
-
 std::string trajectory_csv(const std::vector<std::string>& joints, const Trajectory& tr) {
   std::string out = "t";
   for (const auto& j : joints) out += "," + j;
@@ -1643,14 +1620,14 @@ PlanJobReport run_plan_job(const PlanJob& job, const std::string& out_dir, PlanJ
   const fs::path csv = fs::path(out_dir) / (job.name + ".csv");
   const fs::path json = fs::path(out_dir) / (job.name + ".json");
   if (status == "solved") {
-    write_atomically(csv, trajectory_csv(job.group_joints, trajectory));
+    write_file_atomically(csv.string(), trajectory_csv(job.group_joints, trajectory));
     report.trajectory_csv = csv.string();
     j["trajectory"] = csv.filename().string();
   } else {
     fs::remove(csv, ec);  // a stale trajectory must not pass for this run's
   }
   j["total_time_s"] = seconds_since(t_job);
-  write_atomically(json, j.dump(2) + "\n");
+  write_file_atomically(json.string(), j.dump(2) + "\n");
   report.report_json = json.string();
   return report;
 }

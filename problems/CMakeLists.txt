@@ -9,6 +9,8 @@ add_library(trajcal_problems
   pcr_model.cpp
   pcr_motor.cpp
   dynamics.cpp
+  pcr_logs.cpp
+  text_files.cpp
   robot.cpp
   configuration.cpp
   ik_problem.cpp

@@ -8,25 +8,10 @@
 #include <sstream>
 
 #include "problems/error.hpp"
+#include "problems/text_files.hpp"
 
 namespace trajcal {
-namespace {
-
-std::string trim(const std::string& s) {
-  const auto b = s.find_first_not_of(" \t\r"), e = s.find_last_not_of(" \t\r");
-  return b == std::string::npos ? std::string() : s.substr(b, e - b + 1);
-}
-
-std::vector<std::string> split_csv(const std::string& line) {
-  std::vector<std::string> cells;
-  std::stringstream in(line);
-  std::string cell;
-  while (std::getline(in, cell, ',')) cells.push_back(trim(cell));
-  if (!line.empty() && line.back() == ',') cells.push_back("");
-  return cells;
-}
-
-}  // namespace
+namespace {}  // namespace
 
 WaypointTable parse_waypoints_csv(const std::string& text, const std::string& source) {
   WaypointTable table;
@@ -37,10 +22,10 @@ WaypointTable parse_waypoints_csv(const std::string& text, const std::string& so
   bool have_header = false;
   while (std::getline(in, line)) {
     ++line_number;
-    const std::string t = trim(line);
+    const std::string t = trim_blanks(line);
     if (t.empty() || t[0] == '#') continue;
     const std::string where = source + ":" + std::to_string(line_number);
-    const std::vector<std::string> cells = split_csv(t);
+    const std::vector<std::string> cells = split_csv_line(t);
     if (!have_header) {
       std::set<std::string> seen;
       for (size_t c = 0; c < cells.size(); ++c) {

@@ -32,6 +32,8 @@ set(TRAJCAL_PROBLEM_TESTS
   test_pcr_params     # PCR presets and validation
   test_pcr_model      # CC kinematics of the parallel continuum robot
   test_pcr_motor      # motor + gearbox + tendon transmission model of the PCR
+  test_pcr_logs       # PCR motor / tracker log files
+  test_text_files     # CSV cells, atomic writes
   test_dynamics       # RNEA / CRBA / Coriolis / gravity vs KDL, properties, energy
   test_no_alloc       # counting operator new/delete + malloc: hot loops allocate nothing
 )
@@ -96,7 +98,8 @@ endif()
 foreach(test problems_test_no_alloc planners_test_nurbs_no_alloc planners_test_feedrate
              problems_test_pcr_model problems_test_pcr_motor planners_test_pcr_control
              solvers_test_pcr_rod planners_test_pcr_sim
-             problems_test_dynamics solvers_test_momentum_observer)
+             problems_test_dynamics solvers_test_momentum_observer
+             calibration_test_learned_fk)
   if(TARGET ${test})
     target_sources(${test} PRIVATE ${CMAKE_CURRENT_SOURCE_DIR}/support/allocation_counter.cpp)
   endif()
