@@ -11,7 +11,13 @@ namespace {
 nlohmann::json pcr_json(const PcrParameters& p) {
   nlohmann::json bases = nlohmann::json::array();
   for (const auto& b : p.bases) bases.push_back({b.x(), b.y()});
+  nlohmann::json calibration = nullptr;
+  if (!p.tendon_calibration.empty())
+    calibration = {{"ratio", p.tendon_calibration.ratio},
+                   {"zero_offset_rad", p.tendon_calibration.zero_offset},
+                   {"deadband_m", p.tendon_calibration.deadband}};
   return {{"arm_length_m", p.arm_length},
+          {"tendon_calibration", calibration},
           {"bases_m", bases},
           {"tendon_offset_m", p.tendon_offset},
           {"gear_ratio", p.gear_ratio},
@@ -45,6 +51,12 @@ void print_pcr(const RobotDescription& d) {
   std::printf("  beam                    %s, %s x %s m, E = %s GPa\n", p.beam.material.c_str(),
               format_number(p.beam.thickness, 6).c_str(), format_number(p.beam.width, 5).c_str(),
               format_number(p.beam.youngs_modulus / 1e9, 1).c_str());
+  const PcrTendonCalibration& c = p.tendon_calibration;
+  for (int i = 0; i < p.num_arms() && !c.empty(); ++i)
+    std::printf("  tendon calibration %d    ratio %s, zero offset %s rad, dead-band %s mm\n", i,
+                format_number(c.ratio.empty() ? 1.0 : c.ratio[i], 6).c_str(),
+                format_number(c.zero_offset.empty() ? 0.0 : c.zero_offset[i], 5).c_str(),
+                format_number(c.deadband.empty() ? 0.0 : c.deadband[i] * 1e3, 4).c_str());
 }
 
 nlohmann::json robot_json(const Robot& robot) {

@@ -107,16 +107,24 @@ int run_ik(const PcrOptions& o) {
 int run_fk(const PcrOptions& o) {
   const PcrModel model(load_pcr(o.robot));
   const PcrArmVector q = arm_vector(o.q, "--q", model.num_arms());
-  for (int i = 0; i < q.size(); ++i)
-    if (std::abs(q[i]) > model.max_motor_angle())
+  // Readings -> curvatures through the robot file's tendon calibration (if any); the rod model
+  // takes the nominal motor angles of those curvatures.
+  PcrArmVector kappa(model.num_arms()), nominal_q(model.num_arms());
+  for (int i = 0; i < q.size(); ++i) {
+    kappa[i] = model.curvature(i, q[i]);
+    nominal_q[i] = model.motor_angle(kappa[i]);
+    if (std::abs(kappa[i]) > model.params().max_curvature)
       throw Error("--q: motor angle of arm " + std::to_string(i) + " = " + format_number(q[i]) +
-                  " rad is beyond +-" + format_number(model.max_motor_angle()) +
-                  " rad (max curvature " + format_number(model.params().max_curvature) + " 1/m)");
+                  " rad bends it to " + format_number(kappa[i]) +
+                  " 1/m, beyond the max curvature " + format_number(model.params().max_curvature) +
+                  " 1/m (+-" +
+                  format_number(model.motor_angle(i, model.params().max_curvature) -
+                                model.motor_angle(i, 0.0)) +
+                  " rad from straight)");
+  }
   Eigen::Vector2d ee;
   nlohmann::json j = {
       {"robot", model.params().name}, {"model", o.model}, {"motor_angle_rad", arm_json(q)}};
-  PcrArmVector kappa(model.num_arms());
-  for (int i = 0; i < q.size(); ++i) kappa[i] = model.curvature(q[i]);
   j["curvature_per_m"] = arm_json(kappa);
   std::string detail;
   if (o.model == "cc") {
@@ -132,7 +140,7 @@ int run_fk(const PcrOptions& o) {
       if (f.size() != 2 || !f.allFinite()) throw Error("--load: expected 'Fx Fy' in newtons");
       loads.ee_force = f;
     }
-    const PcrRodResult r = rod.solve(q, loads);
+    const PcrRodResult r = rod.solve(nominal_q, loads);
     if (!r.success())
       throw Error("rod model: " + std::string(to_string(r.status)) + ": " + r.message);
     ee = r.ee;

@@ -1042,17 +1042,11 @@ void write_calibrated_pcr_yaml(const TendonCalibrationResult& result, const std:
     << fmt("%.3f", result.holdout_after.rmse * 1e3) << " mm (before "
     << fmt("%.3f", result.holdout_before.rmse * 1e3) << " mm), status " << to_string(result.status)
     << ".\n";
-  y << "# Per-arm tendon parameters (the robot format has one tendon_offset; tendon_offset\n"
-       "# below is the nominal l_t times the mean ratio). Motor model: kappa_i = dz(r_m (q_i - "
-       "o_i)\n# / (G ratio_i), deadband_i / 2) / (l l_t) with the nominal l_t "
-    << g(p.tendon_offset) << " m.\n";
-  for (int i = 0; i < n; ++i) {
-    y << "#   arm " << i << ": ratio " << fmt("%.6f", t.ratio[i]) << ", zero offset "
-      << fmt("%.5f", t.zero_offset[i]) << " rad, dead-band " << fmt("%.4f", t.deadband[i] * 1e3)
-      << " mm\n";
-  }
+  y << "# Motor readings map to curvatures through tendon_calibration (problems/pcr_params.hpp):\n"
+       "# kappa_i = dz(r_m (q_i - zero_offset_i) / (G ratio_i), deadband_i / 2) / (l l_t).\n";
   if (result.model == PcrEeModel::Rod)
-    y << "#   EE friction on the table mu N = " << fmt("%.4f", t.friction) << " N\n";
+    y << "# EE friction on the table mu N = " << fmt("%.4f", t.friction)
+      << " N (a property of the set-up, not of the robot).\n";
   y << "name: " << name << "\n";
   y << "pcr:\n";
   y << "  arm_length: " << g(p.arm_length) << "        # l [m]\n";
@@ -1060,7 +1054,7 @@ void write_calibrated_pcr_yaml(const TendonCalibrationResult& result, const std:
   for (int i = 0; i < n; ++i)
     y << (i ? ", " : "") << "[" << g(p.bases[i].x()) << ", " << g(p.bases[i].y()) << "]";
   y << "]   # O_i [m], robot frame\n";
-  y << "  tendon_offset: " << g(p.tendon_offset * t.ratio.mean()) << "   # l_t [m]\n";
+  y << "  tendon_offset: " << g(p.tendon_offset) << "   # l_t [m]\n";
   y << "  gear_ratio: " << g(p.gear_ratio) << "\n";
   y << "  spindle_radius: " << g(p.spindle_radius) << "   # r_m [m]\n";
   y << "  max_curvature: " << g(p.max_curvature) << "   # [1/m]\n";
@@ -1071,6 +1065,18 @@ void write_calibrated_pcr_yaml(const TendonCalibrationResult& result, const std:
   }
   y << "  beam: {material: \"" << material << "\", thickness: " << g(p.beam.thickness)
     << ", width: " << g(p.beam.width) << ", youngs_modulus: " << g(p.beam.youngs_modulus) << "}\n";
+  auto list = [&](const PcrArmVector& v, double scale) {
+    std::string out = "[";
+    for (int i = 0; i < n; ++i) out += (i ? ", " : "") + g(v[i] * scale);
+    return out + "]";
+  };
+  y << "  tendon_calibration:\n";
+  y << "    ratio: " << list(t.ratio, 1.0)
+    << "         # effective (l_t / r_m)_i over the nominal\n";
+  y << "    zero_offset: " << list(t.zero_offset, 1.0)
+    << "   # motor reading at straight arm [rad]\n";
+  y << "    deadband: " << list(t.deadband, 1.0)
+    << "      # slack band width as tendon length [m]\n";
   write_file_atomically(path, y.str());
 }
 

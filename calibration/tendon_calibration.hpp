@@ -185,9 +185,10 @@ TendonCalibrationResult calibrate_tendons(const PcrParameters& robot, const PcrL
                                           const TendonParameters* initial = nullptr);
 
 // The calibrated robot file (YAML, written to a temporary file and renamed): `name`, the pcr:
-// block with the fitted arm length and bases and tendon_offset scaled by the mean fitted
-// ratio (the robot format holds one l_t for every arm); the per-arm values it cannot hold
-// (ratios, zero offsets, dead-band, friction) go into comments and the report.
+// block with the fitted arm length and bases, the nominal l_t, G, r_m, and the per-arm ratios,
+// zero offsets and dead-bands as its tendon_calibration (PcrTendonCalibration, which
+// PcrModel::curvature(arm, q) / motor_angle(arm, kappa) apply); the table friction, a property
+// of the set-up, goes into a comment and the report.
 void write_calibrated_pcr_yaml(const TendonCalibrationResult& result, const std::string& path,
                                const std::string& name);
 // Report: parameters with sigma, errors before / after, warnings, correlation, timing.

@@ -147,6 +147,30 @@ double PcrModel::curvature(double motor_angle) const {
   return motor_angle / params_.motor_angle_per_curvature();
 }
 
+double PcrModel::motor_angle(int arm, double kappa) const {
+  const PcrTendonCalibration& c = params_.tendon_calibration;
+  if (c.empty()) return motor_angle(kappa);
+  const double ratio = c.ratio.empty() ? 1.0 : c.ratio[arm];
+  const double offset = c.zero_offset.empty() ? 0.0 : c.zero_offset[arm];
+  const double half_band = c.deadband.empty() ? 0.0 : 0.5 * c.deadband[arm];
+  // Tendon length wound past straight: the displacement plus half the band on its side.
+  const double dl = tendon_displacement(kappa);
+  const double wound = dl + (dl > 0 ? half_band : dl < 0 ? -half_band : 0.0);
+  return offset + wound * params_.gear_ratio * ratio / params_.spindle_radius;
+}
+
+double PcrModel::curvature(int arm, double motor_angle) const {
+  const PcrTendonCalibration& c = params_.tendon_calibration;
+  if (c.empty()) return curvature(motor_angle);
+  const double ratio = c.ratio.empty() ? 1.0 : c.ratio[arm];
+  const double offset = c.zero_offset.empty() ? 0.0 : c.zero_offset[arm];
+  const double half_band = c.deadband.empty() ? 0.0 : 0.5 * c.deadband[arm];
+  const double wound =
+      params_.spindle_radius * (motor_angle - offset) / (params_.gear_ratio * ratio);
+  const double dl = std::abs(wound) > half_band ? wound - std::copysign(half_band, wound) : 0.0;
+  return dl / (params_.arm_length * params_.tendon_offset);
+}
+
 double PcrModel::tendon_displacement(double kappa) const {
   return params_.arm_length * params_.tendon_offset * kappa;
 }
@@ -256,7 +280,7 @@ PcrFkStatus PcrModel::forward(const PcrArmVector& kappa, Eigen::Vector2d* ee) co
 PcrFkStatus PcrModel::forward_from_motor(const PcrArmVector& motor_angles,
                                          Eigen::Vector2d* ee) const {
   PcrArmVector kappa(motor_angles.size());
-  for (int i = 0; i < motor_angles.size(); ++i) kappa[i] = curvature(motor_angles[i]);
+  for (int i = 0; i < motor_angles.size(); ++i) kappa[i] = curvature(i, motor_angles[i]);
   return forward(kappa, ee);
 }
 

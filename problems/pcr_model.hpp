@@ -68,9 +68,14 @@ class PcrModel {
   // EI = E w t^3 / 12 [N m^2] of the beam cross-section.
   double bending_stiffness() const;
 
-  // Tendon / motor model (Eqs. 1-2).
-  double motor_angle(double kappa) const;          // q [rad]
-  double curvature(double motor_angle) const;      // kappa [1/m]
+  // Tendon / motor model (Eqs. 1-2), nominal: the same map for every arm, no offset or band.
+  double motor_angle(double kappa) const;      // q [rad]
+  double curvature(double motor_angle) const;  // kappa [1/m]
+  // Arm `arm`'s map with the robot file's tendon calibration (PcrTendonCalibration; the nominal
+  // map without one). Inside the slack band every reading gives kappa = 0; motor_angle(arm, 0)
+  // is the band's centre (the zero offset).
+  double motor_angle(int arm, double kappa) const;
+  double curvature(int arm, double motor_angle) const;
   double tendon_displacement(double kappa) const;  // dl [m]
   double max_motor_angle() const;                  // q at max_curvature
 
@@ -89,6 +94,7 @@ class PcrModel {
   // (workspace-side branch; least squares over all arms beyond two). kappa.size() must be
   // num_arms() (else CurvatureOutOfRange). With Inconsistent, *ee is the least-squares point.
   PcrFkStatus forward(const PcrArmVector& kappa, Eigen::Vector2d* ee) const;
+  // From motor readings through curvature(arm, q) (the calibrated map when there is one).
   PcrFkStatus forward_from_motor(const PcrArmVector& motor_angles, Eigen::Vector2d* ee) const;
   // d O_ee / d kappa (2 x num_arms) at a configuration where forward() is Ok; false when the
   // intersection is degenerate (chord circles tangent) or a curvature is out of range.

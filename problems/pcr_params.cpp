@@ -29,6 +29,25 @@ void PcrParameters::validate(const std::string& source) const {
   for (size_t i = 0; i < bases.size(); ++i)
     if (!bases[i].allFinite())
       throw Error(source + ": pcr.bases[" + std::to_string(i) + "] is not finite");
+  // Tendon calibration: empty, or one value per arm meeting `ok` (described by `rule`).
+  auto per_arm = [&](const std::vector<double>& v, const char* field, bool (*ok)(double),
+                     const char* rule) {
+    if (v.empty()) return;
+    if (v.size() != bases.size())
+      throw Error(source + ": pcr.tendon_calibration." + field + " has " +
+                  std::to_string(v.size()) + " values for " + std::to_string(bases.size()) +
+                  " arms");
+    for (size_t i = 0; i < v.size(); ++i)
+      if (!std::isfinite(v[i]) || !ok(v[i]))
+        throw Error(source + ": pcr.tendon_calibration." + field + "[" + std::to_string(i) +
+                    "] must be " + rule + " (got " + std::to_string(v[i]) + ")");
+  };
+  per_arm(
+      tendon_calibration.ratio, "ratio", [](double v) { return v > 0.0; }, "> 0");
+  per_arm(
+      tendon_calibration.zero_offset, "zero_offset", [](double) { return true; }, "finite");
+  per_arm(
+      tendon_calibration.deadband, "deadband", [](double v) { return v >= 0.0; }, ">= 0");
   if (max_curvature * arm_length >= 2.0 * M_PI)
     throw Error(source + ": pcr.max_curvature * arm_length must stay below 2 pi (a full circle)");
 }

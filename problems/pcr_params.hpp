@@ -14,6 +14,18 @@ struct PcrBeam {
   double youngs_modulus = 200e9;  // Pa
 };
 
+// Per-arm corrections of the motor-reading -> curvature map, as `trajcal calibrate tendons`
+// identifies them (calibration/tendon_calibration.hpp). Arm i's reading q_i [rad] maps to
+//   kappa_i = dz(r_m (q_i - zero_offset_i) / (G ratio_i), deadband_i / 2) / (l l_t)
+// with dz(x, h) = x - h sign(x) for |x| > h, else 0 (the slack band around straight). Each
+// vector is empty (nominal: ratio 1, offset 0 rad, no band) or has one entry per arm.
+struct PcrTendonCalibration {
+  std::vector<double> ratio;        // effective (l_t / r_m)_i over the file's [1]
+  std::vector<double> zero_offset;  // reading at straight arm [rad]
+  std::vector<double> deadband;     // total width of the slack band, as tendon length [m]
+  bool empty() const { return ratio.empty() && zero_offset.empty() && deadband.empty(); }
+};
+
 struct PcrParameters {
   std::string name = "pcr";
   double arm_length = 0.80;            // l [m]
@@ -23,6 +35,8 @@ struct PcrParameters {
   double spindle_radius = 0.011;       // r_m [m]
   double max_curvature = 7.39;         // [1/m]
   PcrBeam beam;
+  PcrTendonCalibration
+      tendon_calibration;  // used by PcrModel::motor_angle(arm, .) / curvature(arm, .)
 
   int num_arms() const { return static_cast<int>(bases.size()); }
   // Motor angle [rad] per unit curvature [1/m]: q = kappa * G * l * l_t / r_m.

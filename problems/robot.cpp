@@ -363,7 +363,7 @@ RobotDescription load_robot_yaml(const std::string& path) {
     const YAML::Node p = root["pcr"];
     check_keys(file, p, "pcr",
                {"arm_length", "bases", "tendon_offset", "gear_ratio", "spindle_radius",
-                "max_curvature", "beam"});
+                "max_curvature", "beam", "tendon_calibration"});
     PcrParameters pcr;
     pcr.name = name;
     pcr.arm_length = number_or(file, p, "arm_length", pcr.arm_length, "pcr");
@@ -389,7 +389,29 @@ RobotDescription load_robot_yaml(const std::string& path) {
       pcr.beam.youngs_modulus =
           number_or(file, beam, "youngs_modulus", pcr.beam.youngs_modulus, "pcr.beam");
     }
-    pcr.validate(path);
+    if (const YAML::Node c = p["tendon_calibration"]) {
+      check_keys(file, c, "pcr.tendon_calibration", {"ratio", "zero_offset", "deadband"});
+      auto list = [&](const char* key, std::vector<double>& into) {
+        const YAML::Node v = c[key];
+        if (!v) return;
+        const std::string what = std::string("pcr.tendon_calibration.") + key;
+        if (!v.IsSequence())
+          throw Error(file.where(v) + ": " + what + " must be a list with one value per arm");
+        for (size_t i = 0; i < v.size(); ++i) into.push_back(get_number(file, v[i], what));
+      };
+      list("ratio", pcr.tendon_calibration.ratio);
+      list("zero_offset", pcr.tendon_calibration.zero_offset);
+      list("deadband", pcr.tendon_calibration.deadband);
+    }
+    try {
+      pcr.validate(path);
+    } catch (const Error& e) {
+      // Name the line of the calibration section when it is the culprit.
+      const std::string what = e.what();
+      if (what.find("tendon_calibration") != std::string::npos && p["tendon_calibration"])
+        throw Error(file.where(p["tendon_calibration"]) + what.substr(path.size()));
+      throw;
+    }
     out.kind = RobotKind::Pcr;
     out.pcr = pcr;
     return out;

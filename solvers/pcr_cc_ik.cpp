@@ -196,7 +196,7 @@ PcrIkResult solve_pcr_cc_ik(const PcrModel& model, const Eigen::Vector2d& target
 
   for (int i = 0; i < n; ++i) {
     result.kappa[i] = signs[i] * magnitude[i];
-    result.motor_angles[i] = model.motor_angle(result.kappa[i]);
+    result.motor_angles[i] = model.motor_angle(i, result.kappa[i]);
     result.residual[i] = cc_h(l, result.kappa[i], distance[i]);
   }
   for (int i = 0; i < n; ++i) {

@@ -348,8 +348,37 @@ TEST(TendonCalibration, CalibratedRobotFileLoadsBack) {
   EXPECT_EQ(back.name, "pcr-test");
   EXPECT_NEAR(back.arm_length, r.robot.arm_length, 1e-8);
   for (int i = 0; i < 2; ++i) EXPECT_NEAR((back.bases[i] - r.robot.bases[i]).norm(), 0.0, 1e-8);
-  EXPECT_NEAR(back.tendon_offset, 0.011 * r.tendons.ratio.mean(), 1e-10);
+  EXPECT_NEAR(back.tendon_offset, 0.011, 1e-12);
   EXPECT_EQ(back.gear_ratio, 64.0);
+  // The per-arm map comes back as the robot's tendon calibration: PcrModel's curvature of a
+  // reading is the calibration's own (in and out of the slack band), and motor_angle inverts it.
+  ASSERT_EQ(back.tendon_calibration.ratio.size(), 2u);
+  const PcrModel model(back);
+  for (double q : {-150.0, -40.0, -0.01, 0.0, 0.02, 35.0, 140.0}) {
+    const PcrArmVector readings = PcrArmVector::Constant(2, q);
+    const PcrArmVector expected = tendon_curvatures(r.robot, r.tendons, readings);
+    for (int i = 0; i < 2; ++i) {
+      SCOPED_TRACE("arm " + std::to_string(i) + ", q " + std::to_string(q));
+      EXPECT_NEAR(model.curvature(i, q), expected[i], 1e-7 * (1.0 + std::abs(expected[i])));
+      if (expected[i] != 0.0) {
+        EXPECT_NEAR(model.motor_angle(i, model.curvature(i, q)), q, 1e-9 * (1.0 + std::abs(q)));
+      }
+    }
+  }
+  // So forward kinematics from the logged readings reproduces the fitted predictions.
+  std::vector<Eigen::Vector2d> predicted;
+  const PcrAlignment aligned = align_pcr_log(d.log);
+  predict_pcr_ee(PcrEeModel::Cc, r.robot, r.tendons, aligned.samples, &predicted);
+  int compared = 0;
+  for (size_t k = 0; k < aligned.samples.size() && compared < 20; ++k) {
+    Eigen::Vector2d ee;
+    if (!predicted[k].allFinite() ||
+        model.forward_from_motor(aligned.samples[k].q, &ee) != PcrFkStatus::Ok)
+      continue;
+    EXPECT_LT((ee - predicted[k]).norm(), 1e-6);
+    ++compared;
+  }
+  EXPECT_EQ(compared, 20);
   EXPECT_EQ(back.beam.material, r.robot.beam.material);
   const nlohmann::json j = tendon_calibration_report(r);
   EXPECT_EQ(j["status"], "converged");

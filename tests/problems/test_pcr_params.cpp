@@ -92,5 +92,38 @@ TEST(PcrParameters, MinimalYamlAndBadBase) {
   EXPECT_TRUE(contains(msg, "bad_base.yaml:4")) << msg;
 }
 
+TEST(PcrParameters, TendonCalibrationLoadsAndBadValuesNameTheLine) {
+  TempDir dir;
+  const std::string head =
+      "name: tiny\n"
+      "pcr:\n"
+      "  arm_length: 0.5\n"
+      "  bases: [[0, 0], [0.4, 0]]\n"
+      "  tendon_calibration:\n";
+  const PcrParameters p = load_pcr(dir.write("ok.yaml", head + "    ratio: [1.02, 0.97]\n"
+                                                               "    zero_offset: [0.5, -0.25]\n"
+                                                               "    deadband: [0.001, 0.0005]\n"));
+  ASSERT_EQ(p.tendon_calibration.ratio.size(), 2u);
+  EXPECT_DOUBLE_EQ(p.tendon_calibration.ratio[1], 0.97);
+  EXPECT_DOUBLE_EQ(p.tendon_calibration.zero_offset[0], 0.5);
+  EXPECT_DOUBLE_EQ(p.tendon_calibration.deadband[1], 0.0005);
+  struct Case {
+    const char* body;
+    const char* needle;
+  };
+  for (const Case& c :
+       {Case{"    ratio: [1.0]\n", "ratio has 1 values for 2 arms"},
+        Case{"    ratio: [1.0, -1.0]\n", "ratio[1] must be > 0"},
+        Case{"    deadband: [0.001, -0.001]\n", "deadband[1] must be >= 0"},
+        Case{"    zero_offset: [0, .nan]\n", "zero_offset"}, Case{"    gain: [1, 1]\n", "gain"},
+        Case{"    ratio: 1.0\n", "one value per arm"}}) {
+    SCOPED_TRACE(c.body);
+    const std::string path = dir.write("bad.yaml", head + c.body);
+    const std::string msg = error_message_of([&] { load_pcr(path); });
+    EXPECT_TRUE(contains(msg, c.needle)) << msg;
+    EXPECT_TRUE(contains(msg, "bad.yaml:")) << msg;
+  }
+}
+
 }  // namespace
 }  // namespace trajcal::test
