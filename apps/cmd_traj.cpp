@@ -23,6 +23,9 @@ namespace {
 struct TrajOptions : CommonOptions {
   std::string waypoints, space = "joint", limits, out, chain, seed;
   double vmax = 0, amax = 0, jmax = 0, feed = 0, chord_tol = 1e-5, rate = 1000;
+  // Offline: a generous wall-clock budget per sample, so a busy machine does not fail samples
+  // a warm-started IK solves in microseconds.
+  double ik_timeout = 0.1;
   bool use_robot = false;
 };
 
@@ -164,6 +167,10 @@ Runner register_traj(CLI::App& app) {
       "--seed", o->seed,
       "cartesian with --robot: start configuration of the chain (default: limit midpoints); "
       "its tip orientation is held along the path");
+  cmd->add_option("--ik-timeout", o->ik_timeout,
+                  "cartesian with --robot: IK time budget per sample [s]")
+      ->capture_default_str()
+      ->check(CLI::PositiveNumber);
   return [o, cmd] {
     o->use_robot = cmd->count("--robot") > 0;
     if (o->space != "joint" && o->space != "cartesian")
@@ -246,7 +253,9 @@ Runner register_traj(CLI::App& app) {
         check_configuration(seed, chain.joint_names(), chain.lower_limits(), chain.upper_limits(),
                             "--seed");
       }
-      ik = solve_cartesian_path(chain, seed, r);
+      CartesianIkParams ik_params;
+      ik_params.timeout_s = o->ik_timeout;
+      ik = solve_cartesian_path(chain, seed, r, ik_params);
       for (const auto& n : chain.joint_names()) joint_names.push_back("q_" + n);
     }
     write_csv(o->out, table.axis_names, r, joint_names, ik ? &ik->q : nullptr);
