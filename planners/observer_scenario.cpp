@@ -16,6 +16,7 @@
 #include "problems/robot.hpp"
 #include "problems/text_files.hpp"
 #include "problems/waypoints_csv.hpp"
+#include "problems/yaml_fields.hpp"
 #include "problems/yaml_location.hpp"
 
 namespace trajcal {
@@ -42,49 +43,7 @@ std::string join(const std::vector<std::string>& items) {
 
 // ---- YAML helpers ---------------------------------------------------------------------------
 
-class ScenarioFile {
- public:
-  explicit ScenarioFile(std::string path) : path_(std::move(path)) {}
-  const std::string& path() const { return path_; }
-  [[noreturn]] void fail(const YAML::Node& node, const std::string& what) const {
-    throw Error(yaml_location(path_, node) + ": " + what);
-  }
-
- private:
-  std::string path_;
-};
-
-void check_keys(const ScenarioFile& f, const YAML::Node& map, const std::string& what,
-                const std::vector<std::string>& allowed) {
-  if (!map.IsMap()) f.fail(map, what + " must be a mapping");
-  for (const auto& kv : map) {
-    const std::string key = kv.first.as<std::string>();
-    if (std::find(allowed.begin(), allowed.end(), key) == allowed.end())
-      f.fail(kv.first,
-             "unknown key '" + key + "' in " + what + " (expected " + join(allowed) + ")");
-  }
-}
-
-// A required child: fails at the parent (the mapping that lacks it) when absent.
-YAML::Node require(const ScenarioFile& f, const YAML::Node& map, const char* key,
-                   const std::string& what) {
-  const YAML::Node node = map[key];
-  if (!node || node.IsNull()) f.fail(map, what + " is missing");
-  return node;
-}
-
-double number(const ScenarioFile& f, const YAML::Node& node, const std::string& what) {
-  if (!node.IsScalar()) f.fail(node, what + " must be a number");
-  double v = 0.0;
-  try {
-    v = node.as<double>();
-  } catch (const YAML::Exception&) {
-    f.fail(node, what + " must be a number (got '" + node.as<std::string>() + "')");
-  }
-  if (!std::isfinite(v))
-    f.fail(node, what + " is not finite (got '" + node.as<std::string>() + "')");
-  return v;
-}
+using ScenarioFile = YamlInput;
 
 double positive(const ScenarioFile& f, const YAML::Node& node, const std::string& what) {
   const double v = number(f, node, what);
@@ -96,26 +55,6 @@ double nonnegative(const ScenarioFile& f, const YAML::Node& node, const std::str
   const double v = number(f, node, what);
   if (!(v >= 0)) f.fail(node, what + " must be >= 0 (got " + num(v) + ")");
   return v;
-}
-
-long long integer(const ScenarioFile& f, const YAML::Node& node, const std::string& what) {
-  const double v = number(f, node, what);
-  if (v != std::floor(v) || std::abs(v) > 9e15) f.fail(node, what + " must be an integer");
-  return static_cast<long long>(v);
-}
-
-bool boolean(const ScenarioFile& f, const YAML::Node& node, const std::string& what) {
-  if (!node.IsScalar()) f.fail(node, what + " must be true or false");
-  try {
-    return node.as<bool>();
-  } catch (const YAML::Exception&) {
-    f.fail(node, what + " must be true or false (got '" + node.as<std::string>() + "')");
-  }
-}
-
-std::string text(const ScenarioFile& f, const YAML::Node& node, const std::string& what) {
-  if (!node.IsScalar()) f.fail(node, what + " must be a string");
-  return node.as<std::string>();
 }
 
 // A list of exactly n numbers, or (when scalar_ok) one number for every joint.

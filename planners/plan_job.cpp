@@ -22,6 +22,7 @@
 #include "problems/ik_problem.hpp"
 #include "problems/pose_text.hpp"
 #include "problems/text_files.hpp"
+#include "problems/yaml_fields.hpp"
 #include "problems/yaml_location.hpp"
 #include "solvers/ik_solver.hpp"
 
@@ -45,62 +46,7 @@ std::string join(const std::vector<std::string>& items, const std::string& sep =
 
 // --- YAML helpers ----------------------------------------------------------------------------
 
-class JobFile {
- public:
-  explicit JobFile(std::string path) : path_(std::move(path)) {}
-  const std::string& path() const { return path_; }
-  std::string at(const YAML::Node& node) const { return yaml_location(path_, node); }
-  [[noreturn]] void fail(const YAML::Node& node, const std::string& what) const {
-    throw Error(at(node) + ": " + what);
-  }
-
- private:
-  std::string path_;
-};
-
-void check_keys(const JobFile& f, const YAML::Node& map, const std::string& what,
-                const std::vector<std::string>& allowed) {
-  if (!map.IsMap()) f.fail(map, what + " must be a mapping");
-  for (const auto& kv : map) {
-    const std::string key = kv.first.as<std::string>();
-    if (std::find(allowed.begin(), allowed.end(), key) == allowed.end())
-      f.fail(kv.first,
-             "unknown key '" + key + "' in " + what + " (expected " + join(allowed) + ")");
-  }
-}
-
-double number(const JobFile& f, const YAML::Node& node, const std::string& what) {
-  if (!node.IsScalar()) f.fail(node, what + " must be a number");
-  double v = 0.0;
-  try {
-    v = node.as<double>();
-  } catch (const YAML::Exception&) {
-    f.fail(node, what + " must be a number (got '" + node.as<std::string>() + "')");
-  }
-  if (!std::isfinite(v))
-    f.fail(node, what + " is not finite (got '" + node.as<std::string>() + "')");
-  return v;
-}
-
-long long integer(const JobFile& f, const YAML::Node& node, const std::string& what) {
-  const double v = number(f, node, what);
-  if (v != std::floor(v) || std::abs(v) > 9e15) f.fail(node, what + " must be an integer");
-  return static_cast<long long>(v);
-}
-
-bool boolean(const JobFile& f, const YAML::Node& node, const std::string& what) {
-  if (!node.IsScalar()) f.fail(node, what + " must be true or false");
-  try {
-    return node.as<bool>();
-  } catch (const YAML::Exception&) {
-    f.fail(node, what + " must be true or false (got '" + node.as<std::string>() + "')");
-  }
-}
-
-std::string text(const JobFile& f, const YAML::Node& node, const std::string& what) {
-  if (!node.IsScalar()) f.fail(node, what + " must be a string");
-  return node.as<std::string>();
-}
+using JobFile = YamlInput;
 
 std::vector<double> numbers(const JobFile& f, const YAML::Node& node, const std::string& what,
                             size_t count) {

@@ -11,6 +11,7 @@ add_library(trajcal_problems
   dynamics.cpp
   pcr_logs.cpp
   text_files.cpp
+  yaml_fields.cpp
   robot.cpp
   configuration.cpp
   ik_problem.cpp
