@@ -36,6 +36,7 @@ test: build
 	cd $(BUILD_DIR) && ctest --output-on-failure -j$(JOBS)
 
 BENCH_SAMPLES ?= 10000
+EXECUTOR_BENCH_SECONDS ?= 60
 BAXTER = $(SHARED_DIR)/robots/baxter/baxter.urdf
 YUMI   = $(SHARED_DIR)/robots/yumi/yumi.urdf
 BAXTER_SPHERES = $(SHARED_DIR)/robots/baxter/baxter_spherized.urdf
@@ -69,6 +70,7 @@ bench: build
 	  $(MBM) --limit $(MBM_LIMIT) --baseline-range 0.5; \
 	else echo "bench: $(MBM_PROBLEMS) not found; skipping MotionBenchMaker"; fi
 	$(BUILD_DIR)/benches/bench_learned_fk
+	$(BUILD_DIR)/benches/bench_executor $(EXECUTOR_BENCH_SECONDS)
 	$(TRAJCAL) calibrate arm --robot seed-arm --data examples/calibration/seed_arm_tracker.csv --out $(BUILD_DIR)/calibration/arm
 	$(TRAJCAL) calibrate tendons --robot pcr --logs examples/pcr_logs --model rod --out $(BUILD_DIR)/calibration/tendons
 

@@ -15,6 +15,7 @@ add_executable(trajcal
   cmd_calibrate_arm.cpp
   cmd_calibrate_tendons.cpp
   cmd_learn_fk.cpp
+  cmd_execute.cpp
 )
 target_link_libraries(trajcal PRIVATE trajcal_batch trajcal::hardware trajcal_kdl_baseline trajcal_moveit_baseline nlohmann_json::nlohmann_json CLI11::CLI11 yaml-cpp)
 set_target_properties(trajcal PROPERTIES RUNTIME_OUTPUT_DIRECTORY ${CMAKE_BINARY_DIR}/bin)

@@ -20,5 +20,6 @@ Runner register_pcr(CLI::App& app);
 Runner register_observe(CLI::App& app);
 Runner register_calibrate(CLI::App& app);
 Runner register_learn_fk(CLI::App& app);
+Runner register_execute(CLI::App& app);
 
 }  // namespace trajcal::cli

@@ -14,9 +14,10 @@ int main(int argc, char** argv) {
   app.require_subcommand(1);
   app.footer("Run 'trajcal COMMAND --help' for the options of a command.");
   std::vector<std::pair<CLI::App*, Runner>> runners;  // in registration order
-  for (auto reg : {register_info, register_fk, register_ik, register_ik_bench, register_traj,
-                   register_mbm, register_plan, register_batch, register_srdf, register_pcr,
-                   register_calibrate, register_learn_fk, register_observe, register_robots}) {
+  for (auto reg :
+       {register_info, register_fk, register_ik, register_ik_bench, register_traj, register_mbm,
+        register_plan, register_batch, register_srdf, register_pcr, register_calibrate,
+        register_learn_fk, register_observe, register_execute, register_robots}) {
     Runner run = reg(app);
     runners.emplace_back(app.get_subcommands({}).back(), run);
   }

@@ -26,3 +26,6 @@ target_link_libraries(bench_learned_fk PRIVATE trajcal::calibration benchmark::b
 add_executable(bench_observer bench_observer.cpp)
 target_link_libraries(bench_observer PRIVATE trajcal::planners trajcal_test_support
                       benchmark::benchmark)
+
+add_executable(bench_executor bench_executor.cpp)
+target_link_libraries(bench_executor PRIVATE trajcal::hardware)
