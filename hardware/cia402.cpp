@@ -705,6 +705,13 @@ void Cia402Master::on_frame(const Frame& frame) {
       if (nmt == canopen::NmtState::Initialising) {
         feedback.booted = true;
         nmt = canopen::NmtState::PreOperational;  // boot-up: the node enters pre-operational
+        // A boot-up while we configure the node: it has (re)booted — e.g. its power-on boot-up
+        // overtook our reset communication, which then reset it again — and dropped what it
+        // was told, so configure it from the start.
+        if (state_ == Cia402MasterState::Configuring) {
+          joint->step = 0;
+          joint->request_pending = false;
+        }
       }
       feedback.nmt = nmt;
       ++feedback.heartbeats;

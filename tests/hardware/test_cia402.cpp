@@ -287,6 +287,24 @@ struct Cia402Rig {
   double dt = 1e-3;
 };
 
+// A node's power-on boot-up can reach the master after its NMT reset communication went out:
+// the master takes it for the answer and starts the SDO configuration, then the node resets
+// (ignoring the SDO) and boots again. The second boot-up restarts that node's configuration.
+TEST(Cia402Master, LateBootUpDuringConfigurationRestartsIt) {
+  Cia402Rig rig({0.3, -0.2});
+  rig.master.bring_up(rig.time());
+  rig.master.update(rig.time());
+  Frame out[64];
+  const int n = rig.master.poll_outgoing(out, 64);  // NMT reset communication, held back
+  for (int node = 1; node <= 2; ++node)
+    rig.master.on_frame(canopen::encode_heartbeat(node, canopen::NmtState::Initialising));
+  rig.cycle();  // the master configures: its first SDO requests go out
+  for (int i = 0; i < n; ++i)
+    for (auto& drive : rig.drives) drive->on_frame(out[i]);  // ... and only now the reset
+  ASSERT_TRUE(rig.run_until([&] { return rig.master.state() == Cia402MasterState::Running; }, 3.0))
+      << rig.master.fault_reason();
+}
+
 TEST(Cia402Master, BringUpReachesOperationEnabled) {
   Cia402Rig rig({0.3, -0.2});
   ASSERT_TRUE(rig.bring_up()) << rig.master.fault_reason() << " state "
