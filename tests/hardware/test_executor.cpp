@@ -17,6 +17,7 @@
 #include "hardware/virtual_bus.hpp"
 #include "problems/error.hpp"
 #include "problems/robot.hpp"
+#include "tests/support/allocation_counter.hpp"
 
 namespace trajcal::can {
 namespace {
@@ -220,6 +221,25 @@ TEST(Executor, ShortPlanFinishesWithBoundedFollowingError) {
   expect_complete_log(r);
   ASSERT_TRUE(fs::exists(r.candump_log));
   EXPECT_GT(fs::file_size(r.candump_log), 1000u);
+}
+
+// The 1 kHz loop (receive, master, monitors, set-points, send, simulated drives, log row,
+// candump) allocates nothing once streaming.
+TEST(Executor, StreamingCyclesAllocateNothing) {
+  if (!test::allocation_counting_enabled())
+    GTEST_SKIP() << "allocation counting is off (AddressSanitizer)";
+  ArmExecutorParameters p = parameters(3, "no_alloc");
+  p.candump = true;
+  test::AllocationCounts at_300{0, 0}, at_900{0, 0};
+  p.cycle_hook = [&](long cycle) {
+    if (cycle == 300) at_300 = test::allocation_counts();
+    if (cycle == 900) at_900 = test::allocation_counts();
+  };
+  const ArmExecutorResult r = ArmExecutor(p).run(smooth_plan(3, 1.0, 0.4));
+  ASSERT_EQ(r.reason, StopReason::Finished) << r.message;
+  ASSERT_GT(r.cycles, 900);
+  EXPECT_EQ(at_900.news - at_300.news, 0) << "operator new calls in cycles 300..900";
+  EXPECT_EQ(at_900.mallocs - at_300.mallocs, 0) << "malloc calls in cycles 300..900";
 }
 
 TEST(Executor, ApproachMoveWhenStartIsFar) {
