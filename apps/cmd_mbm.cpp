@@ -35,6 +35,7 @@ struct MbmOptions {
   double range = PlannerParams{}.range;
   double resolution = PlannerParams{}.resolution;
   double restart_after = PlannerParams{}.restart_after;
+  bool exact_neighbors = PlannerParams{}.exact_neighbors;
   int shortcut_iterations = PlannerParams{}.shortcut_iterations;
   double verify_clearance = PlannerParams{}.verify_clearance;
   bool baseline = true;
@@ -187,6 +188,7 @@ int run_mbm(const MbmOptions& o) {
   params.range = o.range;
   params.resolution = o.resolution;
   params.restart_after = o.restart_after;
+  params.exact_neighbors = o.exact_neighbors;
   params.shortcut_iterations = o.shortcut_iterations;
   params.verify_clearance = o.verify_clearance;
   BaselineParams bparams;
@@ -237,6 +239,7 @@ int run_mbm(const MbmOptions& o) {
     row["ours_simplify_ms"] = 1e3 * r.simplification_time_s;
     row["ours_verify_ms"] = 1e3 * r.verification_time_s;
     row["ours_states"] = r.collisions.states;
+    row["ours_states_colliding"] = r.collisions.colliding;
     row["raw_waypoints"] = r.raw_waypoints;
     row["waypoints"] = r.path.size();
     row["replans"] = r.replans;
@@ -354,6 +357,8 @@ Runner register_mbm(CLI::App& app) {
   cmd->add_option("--restart-after", o->restart_after,
                   "restart our search with a fresh tree after this many s, doubling (0: never)")
       ->capture_default_str();
+  cmd->add_flag("--exact-neighbors", o->exact_neighbors,
+                "RRTConnect: exact nearest neighbours (default: square-root approximate)");
   cmd->add_option("--shortcut-iterations", o->shortcut_iterations,
                   "random shortcut attempts after the vertex reduction")
       ->capture_default_str();

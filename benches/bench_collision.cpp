@@ -3,6 +3,7 @@
 // run. Needs ../shared (skips with a message otherwise).
 #include <benchmark/benchmark.h>
 
+#include <cmath>
 #include <cstdio>
 #include <cstdlib>
 #include <filesystem>
@@ -21,6 +22,9 @@ using namespace trajcal;
 struct Setup {
   std::shared_ptr<const CollisionModel> cm;
   std::vector<Eigen::VectorXd> samples;
+  // States along straight joint-space segments at a 0.1 rad step, in order: what a planner's
+  // motion checks ask (successive states close together).
+  std::vector<Eigen::VectorXd> walk;
 };
 
 const Setup* setup() {
@@ -47,6 +51,12 @@ const Setup* setup() {
   for (int i = 0; i < 1024; ++i)
     out.samples.push_back(
         test::random_configuration(robot.model->lower_limits(), robot.model->upper_limits(), rng));
+  for (int k = 0; k + 1 < 64; ++k) {
+    const Eigen::VectorXd& a = out.samples[k];
+    const Eigen::VectorXd& b = out.samples[k + 1];
+    const int steps = static_cast<int>(std::ceil((b - a).cwiseAbs().maxCoeff() / 0.1));
+    for (int i = 0; i < steps; ++i) out.walk.push_back(a + (b - a) * (double(i) / steps));
+  }
   s = std::move(out);
   return &*s;
 }
@@ -63,6 +73,33 @@ void BM_CollisionCheck_Ours(benchmark::State& state) {
   benchmark::DoNotOptimize(hits);
 }
 BENCHMARK(BM_CollisionCheck_Ours);
+
+void BM_CollisionCheck_Ours_Walk(benchmark::State& state) {
+  const Setup* s = setup();
+  if (!s) return state.SkipWithError("needs ../shared Baxter files");
+  CollisionChecker checker(s->cm);
+  size_t i = 0;
+  long long hits = 0, checks = 0;
+  for (auto _ : state) {
+    hits += checker.in_collision(s->walk[i++ % s->walk.size()]);
+    ++checks;
+  }
+  state.counters["colliding"] = static_cast<double>(hits) / static_cast<double>(checks);
+  state.counters["narrow_per_state"] =
+      static_cast<double>(checker.counters().narrow) / static_cast<double>(checks);
+}
+BENCHMARK(BM_CollisionCheck_Ours_Walk);
+
+void BM_CollisionCheck_MoveItStyleFcl_Walk(benchmark::State& state) {
+  const Setup* s = setup();
+  if (!s) return state.SkipWithError("needs ../shared Baxter files");
+  MoveItStyleChecker checker(s->cm);
+  size_t i = 0;
+  int hits = 0;
+  for (auto _ : state) hits += checker.in_collision(s->walk[i++ % s->walk.size()]);
+  benchmark::DoNotOptimize(hits);
+}
+BENCHMARK(BM_CollisionCheck_MoveItStyleFcl_Walk);
 
 void BM_CollisionCheck_MoveItStyleFcl(benchmark::State& state) {
   const Setup* s = setup();
@@ -101,6 +138,11 @@ int main(int argc, char** argv) {
         "\nsummary: Baxter (75 spheres) in an MBM bookshelf scene, one state check:\n"
         "  ours %.0f ns vs MoveIt-style FCL %.0f ns -> %.1fx faster\n",
         *ours, *base, *base / *ours);
+  const auto ours_walk = reporter.ns("BM_CollisionCheck_Ours_Walk");
+  const auto base_walk = reporter.ns("BM_CollisionCheck_MoveItStyleFcl_Walk");
+  if (ours_walk && base_walk)
+    std::printf("  states along 0.1 rad motion-check steps: ours %.0f ns vs %.0f ns -> %.1fx\n",
+                *ours_walk, *base_walk, *base_walk / *ours_walk);
   benchmark::Shutdown();
   return 0;
 }

@@ -456,6 +456,15 @@ CollisionChecker::CollisionChecker(std::shared_ptr<const CollisionModel> model)
   body_center_.assign(nb, Eigen::Vector3d::Zero());
   cluster_center_.assign(model_->clusters().size(), Eigen::Vector3d::Zero());
   cluster_stamp_.assign(model_->clusters().size(), 0);
+  body_stamp_.assign(nb, 0);
+  // The root body (index 0) stays at the identity: its centres are set once.
+  if (nb > 0 && model_->bodies()[0].bound_radius >= 0.0)
+    body_center_[0] = model_->bodies()[0].bound_center;
+  if (nb > 0)
+    for (int c : model_->bodies()[0].clusters) cluster_center_[c] = model_->clusters()[c].center;
+  shape_cluster_.assign(ns, -1);
+  for (size_t c = 0; c < model_->clusters().size(); ++c)
+    for (int s : model_->clusters()[c].shapes) shape_cluster_[s] = static_cast<int>(c);
   world_lo_ = Eigen::Vector3d::Constant(std::numeric_limits<double>::infinity());
   world_hi_ = -world_lo_;
   for (const auto& w : model_->world_shapes()) {
@@ -468,35 +477,38 @@ CollisionChecker::CollisionChecker(std::shared_ptr<const CollisionModel> model)
     robot_fcl_.push_back(std::make_shared<fcl::CollisionObject<double>>(s.geometry));
 }
 
-void CollisionChecker::update(const Eigen::Ref<const Eigen::VectorXd>& q) {
-  const CollisionModel& cm = *model_;
-  const auto& bodies = cm.bodies();
-  Eigen::Matrix3d R_local;
-  Eigen::Vector3d p_local;
-  for (size_t b = 1; b < bodies.size(); ++b) {
-    const CollisionModel::Body& body = bodies[b];
-    const double v = body.q_index >= 0 ? body.q_scale * q[body.q_index] + body.q_offset : 0.0;
-    if (body.prismatic) {
-      R_local = body.C;
-      p_local = body.p0 + v * body.axis;
-    } else {
-      double sv, cv;
-      fast_sincos(v, sv, cv);
-      R_local.noalias() = cv * body.A + sv * body.B + body.C;
-      p_local = body.p0;
-    }
-    const Eigen::Matrix3d& Rp = body_R_[body.parent];
-    body_p_[b].noalias() = Rp * p_local + body_p_[body.parent];
+void CollisionChecker::begin_state(const Eigen::Ref<const Eigen::VectorXd>& q) {
+  q_ = q.data();
+  ++stamp_;  // body and shape poses are computed on first use (pose_body, ensure)
+}
+
+void CollisionChecker::pose_body(int b) {
+  if (b == 0 || body_stamp_[b] == stamp_) return;  // the root never moves
+  const CollisionModel::Body& body = model_->bodies()[b];
+  pose_body(body.parent);
+  const double v = body.q_index >= 0 ? body.q_scale * q_[body.q_index] + body.q_offset : 0.0;
+  const Eigen::Matrix3d& Rp = body_R_[body.parent];
+  if (body.prismatic) {
+    body_p_[b].noalias() = Rp * (body.p0 + v * body.axis) + body_p_[body.parent];
+    body_R_[b].noalias() = Rp * body.C;
+  } else {
+    double sv, cv;
+    fast_sincos(v, sv, cv);
+    const Eigen::Matrix3d R_local = cv * body.A + sv * body.B + body.C;
+    body_p_[b].noalias() = Rp * body.p0 + body_p_[body.parent];
     body_R_[b].noalias() = Rp * R_local;
   }
-  for (size_t b = 0; b < bodies.size(); ++b)
-    if (bodies[b].bound_radius >= 0.0)
-      body_center_[b].noalias() = body_R_[b] * bodies[b].bound_center + body_p_[b];
-  const auto& clusters = cm.clusters();
-  for (size_t c = 0; c < clusters.size(); ++c)
-    cluster_center_[c].noalias() =
-        body_R_[clusters[c].body] * clusters[c].center + body_p_[clusters[c].body];
-  ++stamp_;  // shape poses are computed per cluster on first use (ensure)
+  if (body.bound_radius >= 0.0)
+    body_center_[b].noalias() = body_R_[b] * body.bound_center + body_p_[b];
+  const auto& clusters = model_->clusters();
+  for (int c : body.clusters)
+    cluster_center_[c].noalias() = body_R_[b] * clusters[c].center + body_p_[b];
+  body_stamp_[b] = stamp_;
+}
+
+void CollisionChecker::update(const Eigen::Ref<const Eigen::VectorXd>& q) {
+  begin_state(q);
+  for (size_t b = 1; b < model_->bodies().size(); ++b) pose_body(static_cast<int>(b));
 }
 
 void CollisionChecker::ensure(int c) {
@@ -613,10 +625,30 @@ bool CollisionChecker::check(double padding, Contact* contact) {
   const auto& clusters = cm.clusters();
   const auto& world = cm.world_shapes();
   const auto& shapes = cm.robot_shapes();
+  if (hint_.kind != HintKind::None) {
+    const int s = hint_.a, o = hint_.b;
+    pose_body(shapes[s].body);
+    ensure(shape_cluster_[s]);
+    bool hit;
+    if (hint_.kind == HintKind::World) {
+      hit = robot_world(s, o, padding);
+    } else {
+      pose_body(shapes[o].body);
+      ensure(shape_cluster_[o]);
+      hit = robot_robot(s, o, padding);
+    }
+    if (hit) {
+      if (contact)
+        *contact = {cm.shape_label(s),
+                    hint_.kind == HintKind::World ? cm.world_label(o) : cm.shape_label(o)};
+      return true;
+    }
+  }
   // Robot-world; the root body (index 0) never moves and was checked by the model.
   for (size_t b = 1; b < bodies.size(); ++b) {
     const auto& body = bodies[b];
     if (body.bound_radius < 0.0) continue;
+    pose_body(static_cast<int>(b));
     if (!sphere_aabb_overlap(body_center_[b], body.bound_radius + padding, world_lo_, world_hi_))
       continue;
     for (size_t w = 0; w < world.size(); ++w) {
@@ -631,6 +663,7 @@ bool CollisionChecker::check(double padding, Contact* contact) {
           if (!shapes[s].world_mask[w]) continue;
           if (!sphere_aabb_overlap(shape_p_[s], shapes[s].bound_radius + padding, lo, hi)) continue;
           if (robot_world(s, static_cast<int>(w), padding)) {
+            hint_ = {HintKind::World, s, static_cast<int>(w)};
             if (contact) *contact = {cm.shape_label(s), cm.world_label(static_cast<int>(w))};
             return true;
           }
@@ -644,6 +677,8 @@ bool CollisionChecker::check(double padding, Contact* contact) {
     return (a - b).squaredNorm() <= r * r;
   };
   for (const auto& bp : cm.body_pairs()) {
+    pose_body(bp.a);
+    pose_body(bp.b);
     if (!near(body_center_[bp.a], body_center_[bp.b],
               bodies[bp.a].bound_radius + bodies[bp.b].bound_radius + 2.0 * padding))
       continue;
@@ -660,6 +695,7 @@ bool CollisionChecker::check(double padding, Contact* contact) {
                   shapes[a].bound_radius + shapes[b].bound_radius + 2.0 * padding))
           continue;
         if (robot_robot(a, b, padding)) {
+          hint_ = {HintKind::Self, a, b};
           if (contact) *contact = {cm.shape_label(a), cm.shape_label(b)};
           return true;
         }
@@ -671,15 +707,19 @@ bool CollisionChecker::check(double padding, Contact* contact) {
 
 bool CollisionChecker::in_collision(const Eigen::Ref<const Eigen::VectorXd>& q, double padding) {
   ++counters_.states;
-  update(q);
-  return check(padding, nullptr);
+  begin_state(q);
+  const bool hit = check(padding, nullptr);
+  counters_.colliding += hit;
+  return hit;
 }
 
 bool CollisionChecker::in_collision(const Eigen::Ref<const Eigen::VectorXd>& q, Contact& contact,
                                     double padding) {
   ++counters_.states;
-  update(q);
-  return check(padding, &contact);
+  begin_state(q);
+  const bool hit = check(padding, &contact);
+  counters_.colliding += hit;
+  return hit;
 }
 
 double CollisionChecker::distance_world(int s, int w) {

@@ -176,6 +176,7 @@ struct CollisionCounters {
   long long states = 0;     // in_collision / clearance calls
   long long narrow = 0;     // exact pair tests (closed form or FCL)
   long long fcl_calls = 0;  // of which through FCL
+  long long colliding = 0;  // in_collision calls that found a collision
 };
 
 struct Contact {
@@ -210,7 +211,11 @@ class CollisionChecker {
   void reset_counters() { counters_ = {}; }
 
  private:
+  // Every body pose for q (distance queries). in_collision instead poses bodies on demand
+  // (begin_state + pose_body), so a state rejected by its first pair costs one chain of FK.
   void update(const Eigen::Ref<const Eigen::VectorXd>& q);
+  void begin_state(const Eigen::Ref<const Eigen::VectorXd>& q);
+  void pose_body(int body);  // parents first; also the body's bounding and cluster centres
   void ensure(int cluster);  // poses of the cluster's shapes for the current state
   void ensure_all();
   bool check(double padding, Contact* contact);
@@ -227,8 +232,17 @@ class CollisionChecker {
   std::vector<Eigen::Vector3d> shape_p_;
   std::vector<Eigen::Vector3d> body_center_;
   std::vector<Eigen::Vector3d> cluster_center_;
-  std::vector<unsigned long long> cluster_stamp_;
+  std::vector<unsigned long long> cluster_stamp_, body_stamp_;
   unsigned long long stamp_ = 0;
+  const double* q_ = nullptr;  // the state being checked (valid during one call)
+  std::vector<int> shape_cluster_;
+  // The pair that collided last is tested first: successive samples of a planner tend to hit
+  // the same obstacle with the same link. Only an ordering; the answer stays exact.
+  enum class HintKind { None, World, Self };
+  struct CollisionHint {
+    HintKind kind = HintKind::None;
+    int a = -1, b = -1;  // robot shape; world shape (World) or robot shape (Self)
+  } hint_;
   Eigen::Vector3d world_lo_, world_hi_;  // union of the obstacles' boxes
   std::vector<std::shared_ptr<fcl::CollisionObject<double>>> robot_fcl_;
   CollisionCounters counters_;

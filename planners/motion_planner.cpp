@@ -7,7 +7,6 @@
 #include <ompl/base/goals/GoalStates.h>
 #include <ompl/base/objectives/PathLengthOptimizationObjective.h>
 #include <ompl/base/spaces/RealVectorStateSpace.h>
-#include <ompl/datastructures/NearestNeighborsSqrtApprox.h>
 #include <ompl/geometric/PathGeometric.h>
 #include <ompl/geometric/planners/est/BiEST.h>
 #include <ompl/geometric/planners/est/EST.h>
@@ -38,6 +37,7 @@
 #include <map>
 #include <mutex>
 
+#include "planners/nearest_neighbors.hpp"
 #include "problems/error.hpp"
 
 namespace ob = ompl::base;
@@ -53,15 +53,22 @@ double seconds_since(Clock::time_point t0) {
   return std::chrono::duration<double>(Clock::now() - t0).count();
 }
 
-// RRTConnect with OMPL's square-root approximate nearest neighbours instead of GNAT: on large
-// 14-D trees GNAT's exact search (one indirect distance call per visited node) dominates the
-// planner's time.
-class SqrtRRTConnect final : public og::RRTConnect {
+// RRTConnect with our contiguous nearest-neighbour structure (planners/nearest_neighbors.hpp)
+// instead of GNAT: on 14-D trees OMPL's distance calls over scattered states were a fifth of
+// the planning time. Exact for "RRTConnect"; "RRTConnectSqrt" samples like OMPL's
+// NearestNeighborsSqrtApprox (what search() runs for "RRTConnect" unless exact_neighbors).
+template <NeighborSearch Policy>
+class ContiguousRRTConnect final : public og::RRTConnect {
  public:
   using og::RRTConnect::RRTConnect;
   void setup() override {
-    if (!tStart_) tStart_ = std::make_shared<ompl::NearestNeighborsSqrtApprox<Motion*>>();
-    if (!tGoal_) tGoal_ = std::make_shared<ompl::NearestNeighborsSqrtApprox<Motion*>>();
+    const int n = static_cast<int>(si_->getStateDimension());
+    const auto values = [](Motion* const& m) {
+      return m->state->as<ob::RealVectorStateSpace::StateType>()->values;
+    };
+    if (!tStart_)
+      tStart_ = std::make_shared<ContiguousNearestNeighbors<Motion*>>(n, values, Policy);
+    if (!tGoal_) tGoal_ = std::make_shared<ContiguousNearestNeighbors<Motion*>>(n, values, Policy);
     og::RRTConnect::setup();
   }
 };
@@ -75,8 +82,8 @@ PlannerFactory factory() {
 
 const std::map<std::string, PlannerFactory>& planner_table() {
   static const std::map<std::string, PlannerFactory> table = {
-      {"RRTConnect", factory<og::RRTConnect>()},
-      {"RRTConnectSqrt", factory<SqrtRRTConnect>()},
+      {"RRTConnect", factory<ContiguousRRTConnect<NeighborSearch::Exact>>()},
+      {"RRTConnectSqrt", factory<ContiguousRRTConnect<NeighborSearch::SqrtApproximate>>()},
       {"RRT", factory<og::RRT>()},
       {"RRTstar", factory<og::RRTstar>()},
       {"BITstar", factory<og::BITstar>()},
@@ -394,6 +401,20 @@ bool MotionPlanner::verify_segment(const Eigen::VectorXd& a, const Eigen::Vector
   }
 }
 
+bool MotionPlanner::verify_memoized(const Eigen::VectorXd& a, const Eigen::VectorXd& b,
+                                    double min_distance, double* min_clearance) {
+  for (const VerifiedSegment& v : verified_)
+    if (v.min_distance == min_distance && v.a == a && v.b == b) {
+      if (min_clearance) *min_clearance = std::min(*min_clearance, v.clearance);
+      return v.ok;
+    }
+  double clearance = std::numeric_limits<double>::infinity();
+  const bool ok = verify_segment(a, b, min_distance, &clearance);
+  verified_.push_back({a, b, min_distance, clearance, ok});
+  if (min_clearance) *min_clearance = std::min(*min_clearance, clearance);
+  return ok;
+}
+
 std::vector<Eigen::VectorXd> MotionPlanner::shortcut(std::vector<Eigen::VectorXd> path,
                                                      const PlannerParams& params,
                                                      double resolution) {
@@ -404,7 +425,7 @@ std::vector<Eigen::VectorXd> MotionPlanner::shortcut(std::vector<Eigen::VectorXd
     while (i + 1 < p.size()) {
       size_t j = p.size() - 1;
       while (j > i + 1 && !(motion_valid(p[i], p[j], resolution) &&
-                            verify_segment(p[i], p[j], params.verify_clearance)))
+                            verify_memoized(p[i], p[j], params.verify_clearance)))
         --j;
       out.push_back(p[j]);
       i = j;
@@ -433,7 +454,8 @@ std::vector<Eigen::VectorXd> MotionPlanner::shortcut(std::vector<Eigen::VectorXd
     const Eigen::VectorXd a = locate(s1, i1);
     const Eigen::VectorXd b = locate(s2, i2);
     if (i1 == i2) continue;  // same segment: nothing to gain
-    if (!motion_valid(a, b, resolution) || !verify_segment(a, b, params.verify_clearance)) continue;
+    if (!motion_valid(a, b, resolution) || !verify_memoized(a, b, params.verify_clearance))
+      continue;
     std::vector<Eigen::VectorXd> next(path.begin(), path.begin() + i1 + 1);
     next.push_back(a);
     next.push_back(b);
@@ -456,7 +478,7 @@ PlanResult MotionPlanner::plan(const Eigen::VectorXd& start,
     result.message = std::move(message);
     const CollisionCounters& c = checker_.counters();
     result.collisions = {c.states - counters0.states, c.narrow - counters0.narrow,
-                         c.fcl_calls - counters0.fcl_calls};
+                         c.fcl_calls - counters0.fcl_calls, c.colliding - counters0.colliding};
     result.motion_checks = motion_checks_ - motions0;
     return result;
   };
@@ -476,6 +498,7 @@ PlanResult MotionPlanner::plan(const Eigen::VectorXd& start,
   for (size_t g = 0; g < goals.size(); ++g) check_size(goals[g], "goal " + std::to_string(g));
 
   rng_.seed(params.seed);
+  verified_.clear();
   ompl_->sampler_seed = static_cast<std::uint_fast32_t>(params.seed * 7919 + 1);
   const auto outside = [&](const Eigen::VectorXd& q) -> std::string {
     for (int i = 0; i < n; ++i)
@@ -541,7 +564,7 @@ PlanResult MotionPlanner::plan(const Eigen::VectorXd& start,
     std::vector<Eigen::VectorXd> verified{path.front()};
     bool ok = true;
     for (size_t k = 1; k < path.size() && ok; ++k) {
-      if (verify_segment(path[k - 1], path[k], params.verify_clearance, &clearance)) {
+      if (verify_memoized(path[k - 1], path[k], params.verify_clearance, &clearance)) {
         verified.push_back(path[k]);
         continue;
       }
@@ -557,7 +580,7 @@ PlanResult MotionPlanner::plan(const Eigen::VectorXd& start,
       if (!ok) break;
       piece = shortcut(piece, params, fine);
       for (size_t i = 1; i < piece.size() && ok; ++i) {
-        ok = verify_segment(piece[i - 1], piece[i], params.verify_clearance, &clearance);
+        ok = verify_memoized(piece[i - 1], piece[i], params.verify_clearance, &clearance);
         verified.push_back(piece[i]);
       }
       if (ok) ++result.repairs;
@@ -614,16 +637,12 @@ bool MotionPlanner::search(const Eigen::VectorXd& start, const std::vector<Eigen
   // time slice beats one long run. The last slice takes what is left.
   ob::PlannerStatus status = ob::PlannerStatus::TIMEOUT;
   double slice = params.restart_after > 0.0 ? params.restart_after : time_limit;
-  int runs_here = 0;
   while (true) {
     const double remaining = time_limit - seconds_since(t0);
     if (remaining <= 0.0) break;
     pdef->clearSolutionPaths();
-    // Later RRTConnect restarts use approximate nearest neighbours: the trees that survive the
-    // first slices are the large ones, where GNAT's exact search costs the most.
     const std::string run_name =
-        planner_name == "RRTConnect" && runs_here >= 1 ? "RRTConnectSqrt" : planner_name;
-    ++runs_here;
+        planner_name == "RRTConnect" && !params.exact_neighbors ? "RRTConnectSqrt" : planner_name;
     ob::PlannerPtr planner = planner_table().at(run_name)(ompl_->si);
     if (params.range > 0.0 && planner->params().hasParam("range"))
       planner->params().setParam("range", std::to_string(params.range));

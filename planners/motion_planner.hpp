@@ -52,11 +52,14 @@ struct PlannerParams {
   double resolution = 0.1;
   unsigned long seed = 1;  // our samplers and shortcutting; OMPL's own RNG once per process
   // Restart the search with a fresh tree after this many seconds, doubling each time
-  // (0: one run for the whole time limit). RRTConnect's restarts after the first use OMPL's
-  // square-root approximate nearest neighbours ("RRTConnectSqrt"): the problems still open by
-  // then grow large trees, where GNAT's exact search dominates (on the Baxter benchmark this
-  // raised the share solved within 1 s from 89 % to 96–98 % of a 97-problem sample).
+  // (0: one run for the whole time limit).
   double restart_after = 0.08;
+  // RRTConnect's nearest neighbours (planners/nearest_neighbors.hpp): false (default) samples
+  // 1 + sqrt(n) tree nodes per query like OMPL's NearestNeighborsSqrtApprox; true scans them
+  // all. On the 1,470 valid Baxter problems the approximate search gave a median of 44 ms
+  // against 62 ms exact at the same success rate (96.9 / 96.8 %): the tree grows a little less
+  // evenly, but each query stops costing O(n).
+  bool exact_neighbors = false;
   bool optimize = false;             // optimizing planners: false stops at the first solution
   int shortcut_iterations = 50;      // random shortcut attempts after the greedy vertex reduction
   double simplify_time_limit = 0.5;  // s
@@ -116,6 +119,16 @@ class MotionPlanner {
   std::vector<Eigen::VectorXd> shortcut(std::vector<Eigen::VectorXd> path,
                                         const PlannerParams& params, double resolution);
   Eigen::VectorXd& full(const Eigen::VectorXd& group_q);
+  // verify_segment with a per-plan() memo: shortcutting verifies most of the final segments
+  // already, and its second greedy pass retries the same pairs.
+  bool verify_memoized(const Eigen::VectorXd& a, const Eigen::VectorXd& b, double min_distance,
+                       double* min_clearance = nullptr);
+  struct VerifiedSegment {
+    Eigen::VectorXd a, b;
+    double min_distance, clearance;
+    bool ok;
+  };
+  std::vector<VerifiedSegment> verified_;
 
   std::shared_ptr<const CollisionModel> model_;
   PlanningGroup group_;

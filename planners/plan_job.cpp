@@ -131,6 +131,7 @@ const std::vector<FieldSpec>& planner_fields() {
                                            {"seed", FieldType::Integer},
                                            {"restart_after", FieldType::Number},
                                            {"optimize", FieldType::Bool},
+                                           {"exact_neighbors", FieldType::Bool},
                                            {"shortcut_iterations", FieldType::Integer},
                                            {"simplify_time_limit", FieldType::Number},
                                            {"verify_clearance", FieldType::Number},
@@ -203,6 +204,8 @@ std::string set_planner_field(PlannerParams& p, const std::string& key, const Fi
     p.restart_after = x;
   } else if (key == "optimize") {
     p.optimize = v.flag;
+  } else if (key == "exact_neighbors") {
+    p.exact_neighbors = v.flag;
   } else if (key == "shortcut_iterations") {
     if (x < 0) return "must be >= 0";
     p.shortcut_iterations = static_cast<int>(x);

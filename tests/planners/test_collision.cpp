@@ -4,6 +4,7 @@
 #include <fcl/fcl.h>
 #include <gtest/gtest.h>
 
+#include <cmath>
 #include <cstdlib>
 #include <filesystem>
 #include <random>
@@ -139,6 +140,46 @@ TEST(Collision, BaxterInMotionBenchMakerScenesEqualsBruteForceFclAndMoveItStyle)
     }
   }
   // Both answers occur, so the comparison means something.
+  EXPECT_GT(collisions, 100);
+  EXPECT_GT(free, 100);
+}
+
+// Successive close states, as a planner's motion checks ask them: the checker poses bodies on
+// demand and tests the last colliding pair first; the answers must stay the brute-force ones
+// (including the contact it names being a real contact).
+TEST(Collision, CorrelatedStatesAlongSegmentsEqualBruteForce) {
+  const BaxterFixture* f = baxter();
+  if (!f) GTEST_SKIP() << "needs ../shared Baxter files";
+  std::mt19937_64 rng(13);
+  int collisions = 0, free = 0;
+  for (const Scene& scene : f->scenes) {
+    auto cm = std::make_shared<CollisionModel>(f->robot.model, &f->srdf, scene);
+    CollisionChecker ours(cm);
+    BruteForce brute(cm);
+    Eigen::VectorXd a = test::random_configuration(f->robot.model->lower_limits(),
+                                                   f->robot.model->upper_limits(), rng);
+    for (int segment = 0; segment < 12; ++segment) {
+      const Eigen::VectorXd b = test::random_configuration(f->robot.model->lower_limits(),
+                                                           f->robot.model->upper_limits(), rng);
+      const int steps = static_cast<int>(std::ceil((b - a).cwiseAbs().maxCoeff() / 0.05));
+      for (int i = 0; i <= steps; ++i) {
+        const Eigen::VectorXd q = a + (b - a) * (static_cast<double>(i) / steps);
+        const double d = brute.distance(q, 0.0, nullptr);
+        if (d > 0.0 && d < kContactBand) continue;
+        const bool expected = brute.in_collision(q);
+        Contact contact;
+        ASSERT_EQ(ours.in_collision(q, contact), expected)
+            << "segment " << segment << " step " << i;
+        ASSERT_EQ(ours.in_collision(q), expected) << "segment " << segment << " step " << i;
+        if (expected) {
+          EXPECT_FALSE(contact.a.empty());
+          EXPECT_FALSE(contact.b.empty());
+        }
+        expected ? ++collisions : ++free;
+      }
+      a = b;
+    }
+  }
   EXPECT_GT(collisions, 100);
   EXPECT_GT(free, 100);
 }
