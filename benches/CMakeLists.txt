@@ -29,3 +29,6 @@ target_link_libraries(bench_observer PRIVATE trajcal::planners trajcal_test_supp
 
 add_executable(bench_executor bench_executor.cpp)
 target_link_libraries(bench_executor PRIVATE trajcal::hardware)
+
+add_executable(bench_pcr_executor bench_pcr_executor.cpp)
+target_link_libraries(bench_pcr_executor PRIVATE trajcal::hardware)

@@ -36,25 +36,28 @@ BusBudget compute_bus_budget(const BusBudgetInput& in) {
   b.cycle_period_s = 1.0 / in.cycle_rate;
   const double heartbeats =
       in.heartbeat_period > 0 ? in.nodes * b.cycle_period_s / in.heartbeat_period : 0.0;
+  b.tpdo2_bytes = in.torque_feedback ? 8 : 4;
   b.frames_per_cycle_tx = in.nodes + 1.0;
   b.frames_per_cycle_rx = 2.0 * in.nodes + heartbeats;
-  b.bits_per_cycle = in.nodes * frame_bits(frame(6), true)    // RPDO1
-                     + frame_bits(frame(0), true)             // SYNC
-                     + in.nodes * frame_bits(frame(6), true)  // TPDO1
-                     + in.nodes * frame_bits(frame(4), true)  // TPDO2
+  b.bits_per_cycle = in.nodes * frame_bits(frame(6), true)                // RPDO1
+                     + frame_bits(frame(0), true)                         // SYNC
+                     + in.nodes * frame_bits(frame(6), true)              // TPDO1
+                     + in.nodes * frame_bits(frame(b.tpdo2_bytes), true)  // TPDO2
                      + heartbeats * frame_bits(frame(1), true);
-  b.bus_time_per_cycle_s =
-      in.nodes * (frame_time_s(frame(6), in.bitrate) * 2 + frame_time_s(frame(4), in.bitrate)) +
-      frame_time_s(frame(0), in.bitrate) + heartbeats * frame_time_s(frame(1), in.bitrate);
+  b.bus_time_per_cycle_s = in.nodes * (frame_time_s(frame(6), in.bitrate) * 2 +
+                                       frame_time_s(frame(b.tpdo2_bytes), in.bitrate)) +
+                           frame_time_s(frame(0), in.bitrate) +
+                           heartbeats * frame_time_s(frame(1), in.bitrate);
   b.load = b.bus_time_per_cycle_s / b.cycle_period_s;
   b.verdict = b.load > in.refuse_load ? BusBudget::Verdict::Refuse
               : b.load > in.warn_load ? BusBudget::Verdict::Warn
                                       : BusBudget::Verdict::Ok;
   char text[256];
   std::snprintf(text, sizeof text,
-                "bus load %.1f %% (%d nodes at %d bit/s, %.0f Hz: %.1f + %.1f frames, %.0f bits "
-                "per %.3g ms cycle): %s",
-                100.0 * b.load, in.nodes, in.bitrate, in.cycle_rate, b.frames_per_cycle_tx,
+                "bus load %.1f %% (%d nodes at %d bit/s, %.0f Hz, TPDO2 %d bytes%s: %.1f + %.1f "
+                "frames, %.0f bits per %.3g ms cycle): %s",
+                100.0 * b.load, in.nodes, in.bitrate, in.cycle_rate, b.tpdo2_bytes,
+                in.torque_feedback ? " with torque feedback" : "", b.frames_per_cycle_tx,
                 b.frames_per_cycle_rx, b.bits_per_cycle, 1e3 * b.cycle_period_s,
                 b.verdict == BusBudget::Verdict::Ok     ? "ok"
                 : b.verdict == BusBudget::Verdict::Warn ? "warning: above 70 %, little headroom"

@@ -395,16 +395,32 @@ canopen::DecodeResult decode_tpdo1(const Frame& frame, int node_id, Tpdo1& pdo) 
 }
 
 Frame encode_tpdo2(int node_id, const Tpdo2& pdo) {
-  Frame frame = classic_frame(canopen::kTpdo2Base + node_id_of(node_id), 4);
+  Frame frame = classic_frame(canopen::kTpdo2Base + node_id_of(node_id), pdo.has_torque ? 8 : 4);
   put_u32_le(frame.data.data(), static_cast<std::uint32_t>(pdo.velocity_actual));
+  if (pdo.has_torque) {
+    put_u16_le(frame.data.data() + 4, static_cast<std::uint16_t>(pdo.current_actual));
+    put_u16_le(frame.data.data() + 6, static_cast<std::uint16_t>(pdo.torque_actual));
+  }
   return frame;
 }
 
 canopen::DecodeResult decode_tpdo2(const Frame& frame, int node_id, Tpdo2& pdo) {
-  const auto result = check_frame(frame, canopen::kTpdo2Base + node_id_of(node_id), 4);
+  const int size = frame.size == 8 ? 8 : 4;
+  const auto result = check_frame(frame, canopen::kTpdo2Base + node_id_of(node_id), size);
   if (result != canopen::DecodeResult::Ok) return result;
   pdo.velocity_actual = static_cast<std::int32_t>(get_u32_le(frame.data.data()));
+  pdo.has_torque = size == 8;
+  pdo.current_actual =
+      pdo.has_torque ? static_cast<std::int16_t>(get_u16_le(frame.data.data() + 4)) : 0;
+  pdo.torque_actual =
+      pdo.has_torque ? static_cast<std::int16_t>(get_u16_le(frame.data.data() + 6)) : 0;
   return result;
+}
+
+std::int16_t per_mille(double value, double rated) {
+  const double v = std::round(1000.0 * value / rated);
+  if (std::isnan(v)) return 0;
+  return static_cast<std::int16_t>(std::clamp(v, -32768.0, 32767.0));
 }
 
 std::int32_t radians_to_counts(double radians, double counts_per_radian) {
@@ -427,6 +443,8 @@ void Cia402MasterConfig::validate() const {
     const std::string name = "joint " + std::to_string(i) + " '" + joint.name + "'";
     if (joint.node_id < 1 || joint.node_id > 127)
       fail(name + ": node id " + std::to_string(joint.node_id) + " out of range [1, 127]");
+    if (!std::isfinite(joint.gear_ratio))
+      fail(name + ": gear_ratio must be finite (<= 0: read 0x6091 from the drive)");
     for (std::size_t k = 0; k < i; ++k)
       if (joints[k].node_id == joint.node_id)
         fail(name + ": node id " + std::to_string(joint.node_id) + " already used by joint '" +
@@ -504,9 +522,10 @@ Cia402Master::Cia402Master(Cia402MasterConfig config) : config_(std::move(config
       step.request = {Kind::Download, index, sub, value, size};
       joint.program.push_back(step);
     };
-    auto read = [&](std::uint16_t index, SdoStep::Check check, std::uint32_t expected) {
+    auto read = [&](std::uint16_t index, SdoStep::Check check, std::uint32_t expected,
+                    std::uint8_t sub = 0) {
       SdoStep step;
-      step.request = {Kind::Upload, index, 0, 0, 4};
+      step.request = {Kind::Upload, index, sub, 0, 4};
       step.check = check;
       step.expected = expected;
       joint.program.push_back(step);
@@ -519,7 +538,9 @@ Cia402Master::Cia402Master(Cia402MasterConfig config) : config_(std::move(config
     };
     map(cia402::kRpdo1Mapping, cia402::kRpdo1Entries.data(), 2);
     map(cia402::kTpdo1Mapping, cia402::kTpdo1Entries.data(), 2);
-    map(cia402::kTpdo2Mapping, cia402::kTpdo2Entries.data(), 1);
+    map(cia402::kTpdo2Mapping, cia402::kTpdo2Entries.data(),
+        joint.config.torque_feedback ? static_cast<int>(cia402::kTpdo2Entries.size())
+                                     : cia402::kTpdo2VelocityOnlyEntries);
     const double window = joint.config.following_error_window;
     const std::uint32_t window_counts =
         window <= 0 ? cia402::kFollowingErrorWindowOff
@@ -535,6 +556,16 @@ Cia402Master::Cia402Master(Cia402MasterConfig config) : config_(std::move(config
     read(cia402::kModesOfOperationDisplay, SdoStep::Check::Equals,
          static_cast<std::uint32_t>(cia402::kModeCyclicSynchronousPosition));
     read(cia402::kPositionActual, SdoStep::Check::StorePosition, 0);
+    if (joint.config.torque_feedback) {
+      read(cia402::kMotorRatedCurrent, SdoStep::Check::StoreRatedCurrent, 0);
+      read(cia402::kMotorRatedTorque, SdoStep::Check::StoreRatedTorque, 0);
+      if (joint.config.gear_ratio > 0) {
+        joint.feedback.gear_ratio = joint.config.gear_ratio;
+      } else {
+        read(cia402::kGearRatio, SdoStep::Check::StoreGearMotor, 0, 1);
+        read(cia402::kGearRatio, SdoStep::Check::StoreGearShaft, 0, 2);
+      }
+    }
   }
   // Per cycle: one RPDO per joint and a SYNC, plus one SDO / NMT per joint and some slack.
   outgoing_.resize(3 * joints_.size() + 8);
@@ -654,6 +685,14 @@ void Cia402Master::fault_reset(double t) {
   enter_state(Cia402MasterState::Enabling, t);
 }
 
+bool Cia402Master::torque_feedback() const {
+  for (const Joint& joint : joints_)
+    if (!joint.config.torque_feedback || !(joint.feedback.rated_torque > 0) ||
+        !(joint.feedback.gear_ratio > 0))
+      return false;
+  return !joints_.empty();
+}
+
 bool Cia402Master::all_stopped(double speed) const {
   for (const Joint& joint : joints_)
     if (joint.feedback.state != cia402::PowerState::QuickStopActive ||
@@ -695,7 +734,17 @@ void Cia402Master::on_frame(const Frame& frame) {
     case canopen::kTpdo2Base: {
       cia402::Tpdo2 pdo;
       result = cia402::decode_tpdo2(frame, node, pdo);
-      if (result == canopen::DecodeResult::Ok) feedback.velocity = pdo.velocity_actual / cpr;
+      if (result != canopen::DecodeResult::Ok) break;
+      feedback.velocity = pdo.velocity_actual / cpr;
+      ++feedback.tpdo2_frames;
+      if (pdo.has_torque && joint->config.torque_feedback && feedback.rated_torque > 0 &&
+          feedback.rated_current > 0 && feedback.gear_ratio > 0) {
+        // Per mille of the rated values -> SI, motor side; joint side through the gearbox.
+        feedback.current = 1e-3 * pdo.current_actual * feedback.rated_current;
+        feedback.motor_torque = 1e-3 * pdo.torque_actual * feedback.rated_torque;
+        feedback.joint_torque = feedback.motor_torque * feedback.gear_ratio;
+        feedback.has_torque = true;
+      }
       break;
     }
     case canopen::kHeartbeatBase: {
@@ -763,6 +812,30 @@ void Cia402Master::on_frame(const Frame& frame) {
       if (step.check == SdoStep::Check::StorePosition) {
         feedback.position = static_cast<std::int32_t>(response.value) / cpr;
         joint->target = feedback.position;
+      }
+      const bool scale = step.check == SdoStep::Check::StoreRatedCurrent ||
+                         step.check == SdoStep::Check::StoreRatedTorque ||
+                         step.check == SdoStep::Check::StoreGearMotor ||
+                         step.check == SdoStep::Check::StoreGearShaft;
+      if (scale && response.value == 0) {
+        enter_fault(Cia402Fault::UnexpectedValue,
+                    where(*joint) + ": SDO read " + object +
+                        " returned 0 (torque feedback needs the rated current 0x6075, rated "
+                        "torque 0x6076 and gear ratio 0x6091 to be non-zero)");
+        break;
+      }
+      switch (step.check) {
+        case SdoStep::Check::StoreRatedCurrent:
+          feedback.rated_current = 1e-3 * response.value;  // mA -> A
+          break;
+        case SdoStep::Check::StoreRatedTorque:
+          feedback.rated_torque = 1e-3 * response.value;  // mN m -> N m
+          break;
+        case SdoStep::Check::StoreGearMotor: joint->gear_motor_revs = response.value; break;
+        case SdoStep::Check::StoreGearShaft:
+          feedback.gear_ratio = joint->gear_motor_revs / response.value;
+          break;
+        default: break;
       }
       ++joint->step;
       break;

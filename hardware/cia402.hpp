@@ -18,8 +18,18 @@
 //         (0x1600: 0x60400010, 0x607A0020)
 //   TPDO1 0x180 + id, 6 bytes: statusword 0x6041 u16, position actual 0x6064 i32
 //         (0x1A00: 0x60410010, 0x60640020)
-//   TPDO2 0x280 + id, 4 bytes: velocity actual 0x606C i32 (0x1A01: 0x606C0020)
+//   TPDO2 0x280 + id, 8 bytes: velocity actual 0x606C i32, current actual 0x6078 i16, torque
+//         actual 0x6077 i16 (0x1A01: 0x606C0020, 0x60780010, 0x60770010); 4 bytes (velocity
+//         only, 0x1A01 sub 0 = 1) for a joint configured without torque feedback.
 // Configured as sub 0 = 0, entries, sub 0 = count (CiA 301 order).
+//
+// Torque feedback (Cia402JointConfig::torque_feedback, on by default): current actual 0x6078 is
+// in per mille of the motor rated current 0x6075 (u32, mA), torque actual 0x6077 in per mille of
+// the motor rated torque 0x6076 (u32, mN m), both MOTOR side; the master reads 0x6075, 0x6076
+// and the gear ratio 0x6091 (sub 1 motor revolutions, sub 2 shaft revolutions; skipped when the
+// joint config gives gear_ratio) at bring-up and converts at the PDO boundary: current [A],
+// motor torque [N m], joint torque = motor torque x gear ratio [N m] (gearbox losses are not
+// modelled; a drive's torque actual is its k_t times its measured current).
 //
 // The power state machine is decoded from the statusword with the standard masks (0x4F / 0x6F)
 // and driven by the controlword commands of CiA 402 (shutdown 0x06, switch on 0x07, enable
@@ -147,7 +157,12 @@ inline constexpr std::uint16_t kPositionActual = 0x6064;
 inline constexpr std::uint16_t kFollowingErrorWindow = 0x6065;
 inline constexpr std::uint16_t kVelocityActual = 0x606C;
 inline constexpr std::uint16_t kTargetPosition = 0x607A;
-inline constexpr std::uint16_t kHeartbeatTime = 0x1017;  // producer heartbeat time [ms]
+inline constexpr std::uint16_t kMotorRatedCurrent = 0x6075;  // u32 [mA]
+inline constexpr std::uint16_t kMotorRatedTorque = 0x6076;   // u32 [mN m]
+inline constexpr std::uint16_t kTorqueActual = 0x6077;       // i16 [per mille of 0x6076]
+inline constexpr std::uint16_t kCurrentActual = 0x6078;      // i16 [per mille of 0x6075]
+inline constexpr std::uint16_t kGearRatio = 0x6091;          // sub 1 motor revs, sub 2 shaft revs
+inline constexpr std::uint16_t kHeartbeatTime = 0x1017;      // producer heartbeat time [ms]
 inline constexpr std::uint16_t kRpdo1Mapping = 0x1600;
 inline constexpr std::uint16_t kTpdo1Mapping = 0x1A00;
 inline constexpr std::uint16_t kTpdo2Mapping = 0x1A01;
@@ -156,7 +171,9 @@ inline constexpr std::uint32_t kFollowingErrorWindowOff = 0xFFFFFFFFu;
 
 inline constexpr std::array<std::uint32_t, 2> kRpdo1Entries = {0x60400010, 0x607A0020};
 inline constexpr std::array<std::uint32_t, 2> kTpdo1Entries = {0x60410010, 0x60640020};
-inline constexpr std::array<std::uint32_t, 1> kTpdo2Entries = {0x606C0020};
+// The first entry alone is the mapping without torque feedback.
+inline constexpr std::array<std::uint32_t, 3> kTpdo2Entries = {0x606C0020, 0x60780010, 0x60770010};
+inline constexpr int kTpdo2VelocityOnlyEntries = 1;
 
 namespace controlword {
 inline constexpr std::uint16_t kDisableVoltage = 0x0000;
@@ -205,13 +222,19 @@ struct Tpdo1 {
 };
 struct Tpdo2 {
   std::int32_t velocity_actual = 0;  // [counts/s]
+  bool has_torque = false;           // 8-byte layout (torque feedback mapped)
+  std::int16_t current_actual = 0;   // [per mille of the rated current]
+  std::int16_t torque_actual = 0;    // [per mille of the rated torque]
 };
 Frame encode_rpdo1(int node_id, const Rpdo1& pdo);
 canopen::DecodeResult decode_rpdo1(const Frame& frame, int node_id, Rpdo1& pdo);
 Frame encode_tpdo1(int node_id, const Tpdo1& pdo);
 canopen::DecodeResult decode_tpdo1(const Frame& frame, int node_id, Tpdo1& pdo);
+// 4 bytes, or 8 with has_torque; decode accepts both sizes and sets has_torque.
 Frame encode_tpdo2(int node_id, const Tpdo2& pdo);
 canopen::DecodeResult decode_tpdo2(const Frame& frame, int node_id, Tpdo2& pdo);
+// Per mille of a rated value, rounded and saturated to int16 (NaN -> 0).
+std::int16_t per_mille(double value, double rated);
 
 // rad -> counts, rounded and saturated to int32; NaN is the caller's to refuse.
 std::int32_t radians_to_counts(double radians, double counts_per_radian);
@@ -235,6 +258,10 @@ struct Cia402JointConfig {
   int node_id;
   double counts_per_radian;       // [counts / rad] at the joint (gearbox output)
   double following_error_window;  // [rad] written to 0x6065; <= 0: off
+  // Map current / torque actual into TPDO2 (8 bytes) and read the rated current, rated torque
+  // and (unless gear_ratio > 0) the gear ratio at bring-up; false: the 4-byte velocity TPDO2.
+  bool torque_feedback = true;
+  double gear_ratio = 0.0;  // motor revolutions per joint revolution; <= 0: read 0x6091
   // Drive-specific parameters (gains, limits, vendor objects), written by SDO after the PDO
   // mapping and before the mode of operation; an abort fails the bring-up with its text.
   std::vector<canopen::SdoRequest> extra_writes;
@@ -290,7 +317,16 @@ struct Cia402JointFeedback {
   cia402::PowerState state = cia402::PowerState::NotReadyToSwitchOn;
   canopen::NmtState nmt = canopen::NmtState::Initialising;
   std::uint16_t emergency_code = 0;  // last EMCY error code (0 = none / reset)
-  long tpdo1_frames = 0, heartbeats = 0;
+  // Torque feedback (valid once has_torque; see the header): from the last TPDO2.
+  bool has_torque = false;
+  double current = 0.0;       // [A] motor current
+  double motor_torque = 0.0;  // [N m] motor side
+  double joint_torque = 0.0;  // [N m] motor_torque x gear_ratio
+  // Read at bring-up (0 until then / without torque feedback).
+  double rated_current = 0.0;  // [A]
+  double rated_torque = 0.0;   // [N m]
+  double gear_ratio = 0.0;
+  long tpdo1_frames = 0, tpdo2_frames = 0, heartbeats = 0;
   bool booted = false;
 };
 
@@ -340,6 +376,8 @@ class Cia402Master {
   const std::string& fault_reason() const { return fault_reason_; }
   int joint_count() const { return static_cast<int>(joints_.size()); }
   const Cia402JointFeedback& joint(int i) const { return joints_[i].feedback; }
+  // True when every joint has torque feedback mapped and its scaling read (after bring-up).
+  bool torque_feedback() const;
   double target(int i) const { return joints_[i].target; }
   const Cia402MasterCounters& counters() const { return counters_; }
   // All joints in Quick stop active and below `speed` [rad/s].
@@ -348,7 +386,15 @@ class Cia402Master {
  private:
   struct SdoStep {
     canopen::SdoRequest request;
-    enum class Check { None, Equals, StorePosition } check = Check::None;
+    enum class Check {
+      None,
+      Equals,
+      StorePosition,
+      StoreRatedCurrent,
+      StoreRatedTorque,
+      StoreGearMotor,
+      StoreGearShaft
+    } check = Check::None;
     std::uint32_t expected = 0;
   };
   struct Joint {
@@ -363,6 +409,7 @@ class Cia402Master {
     int reset_phase = 0;  // fault reset: 0 none, 1 bit 7 low sent, 2 rising edge sent
     bool heartbeat_since_update = false, tpdo1_since_update = false;
     double last_heartbeat = 0.0, last_tpdo1 = 0.0;
+    double gear_motor_revs = 0.0;  // 0x6091:01 as read
   };
   void queue(const Frame& frame);
   void enter_fault(Cia402Fault fault, const std::string& reason);

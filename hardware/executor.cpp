@@ -250,36 +250,10 @@ double now_s() {
   return timespec_s(ts);
 }
 
-// Frames the simulated drives emit go onto their bus endpoint, through the emulated faults.
+// Frames the simulated drives emit go onto their bus endpoint.
 struct SimSink : FrameSink {
   Transport* endpoint = nullptr;
-  const SimulatedFaults* faults = nullptr;
-  const std::vector<double>* counts_per_radian = nullptr;
-  std::vector<int> node_ids;
-  double t = 0.0;
-  void emit(const Frame& frame) override {
-    Frame f = frame;
-    const int cj = faults->collision_joint;
-    if (cj >= 0 && t >= faults->collision_time &&
-        f.id == canopen::kTpdo1Base + static_cast<std::uint32_t>(node_ids[cj])) {
-      cia402::Tpdo1 pdo;
-      if (cia402::decode_tpdo1(f, node_ids[cj], pdo) == canopen::DecodeResult::Ok) {
-        const double offset = -faults->collision_rate * (t - faults->collision_time);
-        pdo.position_actual += cia402::radians_to_counts(offset, (*counts_per_radian)[cj]);
-        f = cia402::encode_tpdo1(node_ids[cj], pdo);
-      }
-    }
-    if (cj >= 0 && t >= faults->collision_time &&
-        f.id == canopen::kTpdo2Base + static_cast<std::uint32_t>(node_ids[cj])) {
-      cia402::Tpdo2 pdo;
-      if (cia402::decode_tpdo2(f, node_ids[cj], pdo) == canopen::DecodeResult::Ok) {
-        pdo.velocity_actual -=
-            cia402::radians_to_counts(faults->collision_rate, (*counts_per_radian)[cj]);
-        f = cia402::encode_tpdo2(node_ids[cj], pdo);
-      }
-    }
-    endpoint->send(f);
-  }
+  void emit(const Frame& frame) override { endpoint->send(frame); }
 };
 
 struct Percentiles {
@@ -321,10 +295,17 @@ ArmExecutor::ArmExecutor(ArmExecutorParameters parameters) : p_(std::move(parame
   if (p_.observer_model && p_.observer_model->dof() != n)
     throw Error("executor: observer model has " + std::to_string(p_.observer_model->dof()) +
                 " joints, the plan " + std::to_string(n));
+  if (!p_.gear_ratios.empty() && static_cast<int>(p_.gear_ratios.size()) != n)
+    throw Error("executor: gear_ratios has " + std::to_string(p_.gear_ratios.size()) +
+                " entries for " + std::to_string(n) + " joints");
+  if (!(p_.observer_gain > 0)) throw Error("executor: observer gain must be > 0");
   p_.master.joints.clear();
-  for (int i = 0; i < n; ++i)
+  for (int i = 0; i < n; ++i) {
     p_.master.joints.emplace_back(p_.limits.joint_names[i], p_.node_ids[i], p_.counts_per_radian[i],
                                   0.0 /* our own monitor */);
+    p_.master.joints.back().torque_feedback = p_.torque_feedback;
+    if (!p_.gear_ratios.empty()) p_.master.joints.back().gear_ratio = p_.gear_ratios[i];
+  }
   p_.master.feedback_timeout = p_.feedback_timeout;
   p_.master.validate();
 }
@@ -365,6 +346,9 @@ ArmExecutorResult ArmExecutor::run(const ArmPlan& plan) {
   std::unique_ptr<Transport> transport, drive_endpoint;
   std::vector<std::unique_ptr<SimulatedCia402Drive>> drives;
   SimSink sink;
+  std::shared_ptr<const RigidBodyModel> arm;  // the arm the simulated drives carry, if any
+  std::optional<RigidBodyData> arm_data;
+  std::vector<double> arm_inertia;  // [kg m^2] D_ii(q0), the drives' load inertia
   if (sim) {
     bus = p_.sim.bus;
     if (!bus) {
@@ -374,27 +358,43 @@ ArmExecutorResult ArmExecutor::run(const ArmPlan& plan) {
     }
     transport = bus->open_endpoint("host");
     drive_endpoint = bus->open_endpoint("drives");
+    if (p_.sim.carry_arm) arm = p_.sim.arm_model ? p_.sim.arm_model : p_.observer_model;
+    if (arm && arm->dof() != n)
+      throw Error("executor: the simulated arm model has " + std::to_string(arm->dof()) +
+                  " joints, the plan " + std::to_string(n));
+    Eigen::VectorXd q0(n);
+    for (int i = 0; i < n; ++i)
+      q0[i] = i < static_cast<int>(p_.sim.initial_positions.size()) ? p_.sim.initial_positions[i]
+                                                                    : plan.q[0][i];
+    arm_inertia.assign(n, p_.sim.load_inertia);
+    if (arm) {
+      arm_data.emplace(*arm);
+      Eigen::MatrixXd D(n, n);
+      mass_matrix(*arm, *arm_data, q0, D);
+      for (int i = 0; i < n; ++i) arm_inertia[i] = D(i, i);
+    }
     for (int i = 0; i < n; ++i) {
       SimulatedCia402DriveConfig c;
       c.node_id = p_.node_ids[i];
       c.counts_per_radian = p_.counts_per_radian[i];
-      c.motor = SimulatedCia402Drive::default_motor();
-      c.load_inertia = p_.sim.load_inertia;
+      c.motor = p_.sim.motor;
+      c.load_inertia = arm_inertia[i];
       c.sync_period = dt;
-      c.initial_position = i < static_cast<int>(p_.sim.initial_positions.size())
-                               ? p_.sim.initial_positions[i]
-                               : plan.q[0][i];
+      c.initial_position = q0[i];
+      c.holding_brake = arm != nullptr;  // a carried arm would fall while disabled
       drives.push_back(std::make_unique<SimulatedCia402Drive>(c));
       if (i == faults.drive_fault_joint) drives.back()->inject_fault_at(faults.drive_fault_time);
       if (i == faults.drop_feedback_joint)
         drives.back()->drop_output_from(faults.drop_feedback_time);
       if (i == faults.delay_feedback_joint)
         drives.back()->delay_feedback_cycles(faults.delay_feedback_cycles);
+      if (i == faults.collision_joint)
+        drives.back()->apply_external_torque(
+            faults.collision_time, faults.collision_torque,
+            faults.collision_duration >= 1e300 ? 1e300
+                                               : faults.collision_time + faults.collision_duration);
     }
     sink.endpoint = drive_endpoint.get();
-    sink.faults = &faults;
-    sink.counts_per_radian = &p_.counts_per_radian;
-    sink.node_ids = p_.node_ids;
   } else {
     transport = open_transport(p_.bus, p_.bitrate);
   }
@@ -420,7 +420,8 @@ ArmExecutorResult ArmExecutor::run(const ArmPlan& plan) {
   const long capacity =
       static_cast<long>(p_.bring_up_timeout / dt) + approach_cap + plan.samples() + 200 +
       static_cast<long>((vmax_all / p_.stop_deceleration + p_.stop_timeout + 0.5) / dt);
-  const int cols = 4 + 7 * n;
+  constexpr int kJointColumns = 9;  // cmd pos vel statusword state ferr residual current torque
+  const int cols = 4 + kJointColumns * n;
   std::vector<double> log;
   log.reserve(static_cast<std::size_t>(capacity) * cols);
   std::vector<float> lateness_us, overhead_us;
@@ -428,22 +429,24 @@ ArmExecutorResult ArmExecutor::run(const ArmPlan& plan) {
   overhead_us.reserve(capacity);
 
   // --- observer -------------------------------------------------------------------------------
-  std::optional<MomentumObserver> observer;
+  // Two configurations of the same first-order observer: "measured" (the drives' torque
+  // actual, friction compensated with the model's friction) and "model" (inverse dynamics of
+  // the commanded acceleration, no friction on either side); which one runs is decided when
+  // streaming starts, from what the bring-up mapped (master.torque_feedback()).
+  std::optional<MomentumObserver> observer_measured, observer_model_torque;
+  MomentumObserver* observer = nullptr;
   std::optional<RigidBodyData> dyn_data;
   if (p_.observer_model) {
     MomentumObserverParameters op =
         default_momentum_observer_parameters(MomentumObserverKind::FirstOrder);
     op.gain_k = Eigen::VectorXd::Constant(1, p_.observer_gain);
-    // The estimated torque (RNEA) has no friction term, so the observer must not subtract its
-    // friction model either: both sides then leave friction out consistently.
+    op.friction_compensation = true;
+    if (p_.torque_feedback) observer_measured.emplace(*p_.observer_model, op);
     op.friction_compensation = false;
-    observer.emplace(*p_.observer_model, op);
+    observer_model_torque.emplace(*p_.observer_model, op);
     dyn_data.emplace(*p_.observer_model);
     result.observer_enabled = true;
-    result.observer_note =
-        "first-order momentum observer, K = " + fmt(p_.observer_gain) +
-        "/s, torque estimated by inverse dynamics at the measured state and commanded "
-        "acceleration (CSP has no torque feedback)";
+    result.observer_note = "first-order momentum observer, K = " + fmt(p_.observer_gain) + "/s";
   } else {
     result.observer_note = "collision observer disabled: no inertial model";
   }
@@ -451,8 +454,12 @@ ArmExecutorResult ArmExecutor::run(const ArmPlan& plan) {
   for (int j = 0; j < n && !p_.observer_threshold.empty(); ++j)
     threshold[j] =
         p_.observer_threshold[std::min<std::size_t>(j, p_.observer_threshold.size() - 1)];
+  result.observer_threshold = threshold;
+  bool observer_measured_torque = false;
   Eigen::VectorXd oq(n), oqd(n), oqdd(n), otau(n);
   bool observer_started = false;
+  // The simulated arm's state (true, not measured) for the coupling torques.
+  Eigen::VectorXd aq(n), aqd(n), aqdd(n), atau(n);
 
   // --- real-time ------------------------------------------------------------------------------
   int old_policy = sched_getscheduler(0);
@@ -492,8 +499,9 @@ ArmExecutorResult ArmExecutor::run(const ArmPlan& plan) {
   long k_plan = 0, hold_cycles = 0, phase_cycles = 0, quiet_cycles = 0;
   long approach_samples = 0;
   double phase_start = 0.0;
-  bool bus_failed = false;
+  bool bus_failed = false, bus_off = false;
   Frame out[256];
+  double t_now = 0.0;
 
   const auto trigger = [&](StopReason r, const char* text, int joint, double value) {
     if (stopping) return;
@@ -502,6 +510,7 @@ ArmExecutorResult ArmExecutor::run(const ArmPlan& plan) {
     reason_text = text;
     reason_joint = joint;
     reason_value = value;
+    result.stop_time = t_now;
   };
 
   const double wall0 = now_s() + 2 * dt;
@@ -520,6 +529,7 @@ ArmExecutorResult ArmExecutor::run(const ArmPlan& plan) {
     const double late = woke - deadline;
     if (late > dt) ++result.deadline_misses;
     const double t = sim ? cycle * dt : woke;
+    t_now = t - t_begin;
 
     // Receive.
     Frame frame;
@@ -531,6 +541,7 @@ ArmExecutorResult ArmExecutor::run(const ArmPlan& plan) {
     if (rs == TransportStatus::BusOff || rs == TransportStatus::Closed ||
         rs == TransportStatus::Error) {
       bus_failed = true;
+      bus_off = bus_off || rs == TransportStatus::BusOff;
       trigger(StopReason::BusError, rs == TransportStatus::BusOff ? "bus-off" : "transport error",
               -1, 0);
     }
@@ -567,21 +578,36 @@ ArmExecutorResult ArmExecutor::run(const ArmPlan& plan) {
       oqd[j] = fb.velocity;
     }
     result.max_following_error = std::max(result.max_following_error, max_ferr);
-    if (observer && streaming && history_count >= p_.feedback_lag_cycles + 3) {
-      // Commanded acceleration of the set-point the measurement corresponds to (lagged).
-      const long h0 = history_count - 1 - p_.feedback_lag_cycles;
-      const double* c0 = &history[(h0 % kHistory) * n];
-      const double* c1 = &history[((h0 - 1) % kHistory) * n];
-      const double* c2 = &history[((h0 - 2) % kHistory) * n];
-      for (int j = 0; j < n; ++j) oqdd[j] = (c0[j] - 2 * c1[j] + c2[j]) / (dt * dt);
-      inverse_dynamics(*p_.observer_model, *dyn_data, oq, oqd, oqdd, otau);
+    if (observer_model_torque && streaming && history_count >= p_.feedback_lag_cycles + 3) {
+      if (!observer_started) {
+        observer_measured_torque = observer_measured.has_value() && master.torque_feedback();
+        observer = observer_measured_torque ? &*observer_measured : &*observer_model_torque;
+      }
+      if (observer_measured_torque) {
+        // The drives' torque actual (k_t x measured current, motor side) x gear ratio.
+        for (int j = 0; j < n; ++j) otau[j] = master.joint(j).joint_torque;
+      } else {
+        // Commanded acceleration of the set-point the measurement corresponds to (lagged).
+        const long h0 = history_count - 1 - p_.feedback_lag_cycles;
+        const double* c0 = &history[(h0 % kHistory) * n];
+        const double* c1 = &history[((h0 - 1) % kHistory) * n];
+        const double* c2 = &history[((h0 - 2) % kHistory) * n];
+        for (int j = 0; j < n; ++j) oqdd[j] = (c0[j] - 2 * c1[j] + c2[j]) / (dt * dt);
+        inverse_dynamics(*p_.observer_model, *dyn_data, oq, oqd, oqdd, otau);
+      }
       if (!observer_started) {
         observer->reset(oq, oqd, otau);
         observer_started = true;
       } else {
         const Eigen::VectorXd& r = observer->update(oq, oqd, otau, dt);
-        for (int j = 0; j < n; ++j)
-          if (std::abs(r[j]) > threshold[j]) trigger(StopReason::Collision, "collision", j, r[j]);
+        int worst = -1;
+        double worst_ratio = 0.0;
+        for (int j = 0; j < n; ++j) {
+          const double ratio = std::abs(r[j]) / threshold[j];
+          if (ratio > worst_ratio) worst_ratio = ratio, worst = j;
+        }
+        result.max_observer_ratio = std::max(result.max_observer_ratio, worst_ratio);
+        if (worst_ratio > 1.0) trigger(StopReason::Collision, "collision", worst, r[worst]);
       }
     }
 
@@ -732,6 +758,7 @@ ArmExecutorResult ArmExecutor::run(const ArmPlan& plan) {
         if (candump) candump->write(out[i], static_cast<std::int64_t>(std::llround(t * 1e6)));
       } else if (ss != TransportStatus::WouldBlock) {
         bus_failed = true;
+        bus_off = bus_off || ss == TransportStatus::BusOff;
         trigger(StopReason::BusError, ss == TransportStatus::BusOff ? "bus-off" : "transport error",
                 -1, 0);
       }
@@ -743,7 +770,17 @@ ArmExecutorResult ArmExecutor::run(const ArmPlan& plan) {
       Frame in;
       while (drive_endpoint->receive(in, 0.0) == TransportStatus::Ok)
         for (auto& drive : drives) drive->on_frame(in);
-      sink.t = t;
+      if (arm) {
+        // The arm's gravity and velocity-product torques on the drives (see the header):
+        // inverse dynamics at zero acceleration of the true simulated state.
+        for (int j = 0; j < n; ++j) {
+          aq[j] = drives[j]->position();
+          aqd[j] = drives[j]->velocity();
+        }
+        aqdd.setZero();
+        inverse_dynamics(*arm, *arm_data, aq, aqd, aqdd, atau);
+        for (int j = 0; j < n; ++j) drives[j]->set_external_torque_input(-atau[j]);
+      }
       for (auto& drive : drives) drive->step(t, dt, sink);
       if (t >= faults.malformed_from) {
         Frame bad;
@@ -774,6 +811,8 @@ ArmExecutorResult ArmExecutor::run(const ArmPlan& plan) {
                       history[((history_count - 1 - p_.feedback_lag_cycles) % kHistory) * n + j]
                 : 0.0);
         log.push_back(observer_started ? observer->residual()[j] : 0.0);
+        log.push_back(fb.current);
+        log.push_back(fb.joint_torque);
       }
       log.push_back(late * 1e6);
       const double work = now_s() - woke;
@@ -794,7 +833,25 @@ ArmExecutorResult ArmExecutor::run(const ArmPlan& plan) {
   // --- result ---------------------------------------------------------------------------------
   result.reason = reason;
   result.cycles = cycle;
-  result.final_state = cia402_master_state_name(master.state());
+  result.master_state = cia402_master_state_name(master.state());
+  result.drives_state_known = !bus_failed;
+  result.final_state = !bus_failed ? result.master_state
+                       : bus_off   ? std::string("unknown (bus off)")
+                                   : std::string("unknown (transport error)");
+  result.stop_joint = reason_joint;
+  result.stop_value = reason_value;
+  for (const auto& drive : drives)
+    result.sim_drive_states.push_back(cia402::power_state_name(drive->power_state()));
+  if (observer_started) {
+    result.observer_torque = observer_measured_torque ? "measured" : "model";
+    result.observer_note +=
+        observer_measured_torque
+            ? ", torque measured (TPDO2 torque actual 0x6077 x rated torque x gear ratio)"
+            : ", torque estimated by inverse dynamics at the measured state and commanded "
+              "acceleration (no torque feedback mapped)";
+  } else if (result.observer_enabled) {
+    result.observer_note += ", never started (no streaming)";
+  }
   const std::string joint_name = reason_joint >= 0 ? p_.limits.joint_names[reason_joint] : "";
   switch (reason) {
     case StopReason::Finished:
@@ -806,8 +863,9 @@ ArmExecutorResult ArmExecutor::run(const ArmPlan& plan) {
                        " rad exceeds " + fmt(p_.following_error_limit) + " rad";
       break;
     case StopReason::Collision:
-      result.message = "collision observer on joint " + joint_name + ": residual " +
-                       fmt(reason_value) + " N m exceeds " + fmt(threshold[reason_joint]) + " N m";
+      result.message = "collision observer (" + result.observer_torque + " torque) on joint " +
+                       joint_name + ": residual " + fmt(reason_value) + " N m exceeds " +
+                       fmt(threshold[reason_joint]) + " N m at t = " + fmt(result.stop_time) + " s";
       break;
     case StopReason::StartTooFar:
       result.message = std::string(reason_text) + ": joint " + joint_name + " (" +
@@ -823,8 +881,9 @@ ArmExecutorResult ArmExecutor::run(const ArmPlan& plan) {
     case StopReason::BusError:
       result.message = std::string(reason_text) + " on " + transport->name() +
                        (transport->last_error().empty() ? "" : ": " + transport->last_error()) +
-                       "; the stop commands could not be sent: without SYNC the drives hold "
-                       "their last set-point, their own heartbeat / timeout supervision applies";
+                       "; the stop commands could not be sent: the drives' state is unknown "
+                       "(without SYNC they hold their last set-point; their own heartbeat / "
+                       "timeout supervision applies)";
       break;
     default: result.message = reason_text ? reason_text : ""; break;
   }
@@ -843,9 +902,16 @@ ArmExecutorResult ArmExecutor::run(const ArmPlan& plan) {
     text.reserve(log.size() * 12 + 1024);
     text += "# trajcal execute log\n# stop_reason: " + std::string(stop_reason_name(reason)) +
             "\n# message: " + result.message + "\n# final_state: " + result.final_state +
-            "\n# cycles: " + std::to_string(cycle) + "\n# " + result.observer_note + "\n";
+            "\n# master_state: " + result.master_state + "\n# cycles: " + std::to_string(cycle) +
+            "\n# " + result.observer_note + "\n# observer_torque: " +
+            (result.observer_torque.empty() ? "none" : result.observer_torque) + "\n";
+    if (reason == StopReason::Collision)
+      text += "# collision: joint " + joint_name + ", residual " + fmt(reason_value) +
+              " N m, threshold " + fmt(threshold[reason_joint]) +
+              " N m, t = " + fmt(result.stop_time) + " s\n";
     text += "t,phase";
-    for (const char* c : {"cmd", "pos", "vel", "statusword", "state", "ferr", "residual"})
+    for (const char* c :
+         {"cmd", "pos", "vel", "statusword", "state", "ferr", "residual", "current", "torque"})
       for (const auto& name : p_.limits.joint_names) text += std::string(",") + c + "_" + name;
     text += ",late_us,work_us\n";
     char b[48];
@@ -854,9 +920,9 @@ ArmExecutorResult ArmExecutor::run(const ArmPlan& plan) {
       const double* row = &log[r * cols];
       std::snprintf(b, sizeof b, "%.6f,%s", row[0], phase_name(static_cast<int>(row[1])));
       text += b;
-      for (int c = 0; c < 7; ++c)
+      for (int c = 0; c < kJointColumns; ++c)
         for (int j = 0; j < n; ++j) {
-          const double v = row[2 + j * 7 + c];
+          const double v = row[2 + j * kJointColumns + c];
           if (c == 3)
             std::snprintf(b, sizeof b, ",0x%04X", static_cast<unsigned>(v));
           else if (c == 4)

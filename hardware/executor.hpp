@@ -23,24 +23,47 @@
 //     run, each joint's set-point velocity ramps to zero at stop_deceleration (per joint,
 //     independently: the path is not kept), then quick stop, then disable voltage. When the
 //     master itself faulted (it quick-stops the joints and freezes the targets) or the bus is
-//     gone, the executor waits for standstill (bounded) and disables.
+//     gone, the executor waits for standstill (bounded) and disables. When the bus is gone those
+//     commands never reach the drives: the result then says the drives' state is unknown
+//     (final_state "unknown (bus off)", drives_state_known = false), never "stopped".
 //  4. every cycle is one row of the log (preallocated before the loop, written after it with
 //     write_file_atomically): t, phase, command, measured position / velocity, statusword,
-//     power state, following error, observer residual, period error. Header comment lines give
-//     the stop reason, so the log always says why it stopped. Optional candump -L log of all
-//     traffic seen by the host.
+//     power state, following error, observer residual, measured motor current [A] and joint
+//     torque [N m] (0 without torque feedback), period error. Header comment lines give the
+//     stop reason, the final and master state, the observer and its torque source (and, for a
+//     collision, joint, residual, threshold and time), so the log always says why it stopped.
+//     Optional candump -L log of all traffic seen by the host.
 //
-// Collision observer: in CSP the motor torque is not on the bus, so the observer's torque is
-// ESTIMATED from the model: tau_hat = inverse_dynamics(q_meas, qd_meas, qdd_cmd), i.e. the
-// torque the drives need to follow the commanded acceleration. The first-order momentum observer
-// (solvers/momentum_observer.hpp, friction compensation off since tau_hat has no friction either)
-// then estimates tau_ext ~ D (qdd_true - qdd_cmd) + external torque - friction; |r_i| >
-// observer_threshold[i] stops. Without a model (no inertials) it is disabled and the result says
-// so.
+// Collision observer (with an inertial model; chain order = joint order): the first-order
+// generalized-momentum observer of solvers/momentum_observer.hpp (the one `trajcal observe`
+// runs; gain observer_gain), updated every streaming cycle with the measured q, q' and a joint
+// torque tau; |r_i| > observer_threshold[i] stops (StopReason::Collision, naming the joint with
+// the largest |r_i| / threshold_i). Where tau comes from (result.observer_torque, the log):
+//  * "measured" (torque_feedback, the default): each drive's torque actual 0x6077 from TPDO2,
+//    i.e. its k_t times the measured motor current, times the gear ratio (hardware/cia402.hpp).
+//    P' = tau + tau_ext - tau_f + C^T q' - G holds for the real arm, so r estimates the real
+//    external torque per joint (friction compensation with the model's friction). What the
+//    model lacks (the motors' reflected rotor inertia J_m G^2, the drives' friction) stays in
+//    r as an offset of the size of the motor's inertial and friction torque: calibrate the
+//    thresholds on a collision-free run (|mean| + 5 sigma per joint, as observe does).
+//  * "model" (fallback when torque_feedback is off): CSP carries no torque, so tau is ESTIMATED
+//    as inverse_dynamics(q_meas, qd_meas, qdd_cmd), the torque the drives need to follow the
+//    commanded acceleration (friction compensation off: that estimate has no friction either);
+//    r then sees D (qdd_true - qdd_cmd) + tau_ext - friction: only what disturbs the motion.
+// Without a model (no inertials) the observer is disabled and the result says so.
 //
 // Bus "sim": one SimulatedCia402Drive per joint on a private VirtualBus (or params.sim.bus),
 // stepped from the executor loop itself (same thread, after the host sent its frames): the
 // drives read the frames of cycle k and answer with the TPDOs the host reads in cycle k + 1.
+// With an arm model (sim.arm_model, else the observer model) the drives carry that arm, in a
+// simplified way: each drive's load inertia is the link inertia D_ii(q0) at the start, and every
+// cycle each drive gets, as external torque input, -(C(q, q') q' + G(q))_i of the true simulated
+// state (gravity and the velocity-product torques, held over the cycle). The off-diagonal
+// inertia D_ij q''_j and the change of D_ii with q are NOT simulated: coupled explicitly with a
+// cycle of delay they make medarm's arm unstable (its link inertias dwarf the reflected rotor
+// inertia). The observer, which uses the full D(q), sees that as a model error proportional to
+// the acceleration, covered by calibrated thresholds. The drives have holding brakes (a
+// disabled joint does not fall). Without a model: independent joints with sim.load_inertia.
 // Deterministic; the master runs on simulated time (cycle * sample_period) so the result does
 // not depend on wall-clock jitter; the loop is still paced at 1 kHz unless sim.paced = false.
 #include <atomic>
@@ -51,6 +74,7 @@
 #include <vector>
 
 #include "hardware/cia402.hpp"
+#include "hardware/simulated_drives.hpp"
 #include "hardware/virtual_bus.hpp"
 #include "problems/dynamics.hpp"
 
@@ -96,13 +120,14 @@ struct SimulatedFaults {
   int delay_feedback_cycles = 0;
   double bus_off_time = 1e300;
   double malformed_from = 1e300;  // one malformed TPDO1 (wrong length) per cycle from then on
-  // Collision emulation (simulated_drives has no external-torque input): from this time the
-  // joint's measured position is offset by a growing error (collision_rate [rad/s]) and its
-  // measured velocity by -collision_rate, as if the link were pushed back (seen by the
-  // following-error monitor and by the observer through the momentum).
+  // Collision: a real external torque on the joint's simulated drive (joint side, the torque
+  // the environment applies; positive pushes towards positive positions) from collision_time
+  // for collision_duration (SimulatedCia402Drive::apply_external_torque): the drive's loop
+  // fights it (following error, current), the observer sees it through the measured torque.
   int collision_joint = -1;
   double collision_time = 1e300;
-  double collision_rate = 0.5;
+  double collision_torque = 20.0;     // [N m]
+  double collision_duration = 1e300;  // [s]
 };
 
 struct SimulatedBusOptions {
@@ -111,6 +136,10 @@ struct SimulatedBusOptions {
   bool paced = true;                      // false: as fast as possible (tests)
   std::shared_ptr<VirtualBus> bus;        // null: a private bus
   SimulatedFaults faults;
+  // The arm the drives carry (see the header); null: the observer model, if any.
+  std::shared_ptr<const RigidBodyModel> arm_model;
+  bool carry_arm = true;  // false: independent joints even with a model
+  PcrMotorParameters motor = SimulatedCia402Drive::default_motor();  // every joint
 };
 
 struct ArmExecutorParameters {
@@ -132,6 +161,10 @@ struct ArmExecutorParameters {
   bool realtime = true;                   // try SCHED_FIFO + mlockall (never fails)
   std::string log_dir;                    // empty: no files
   bool candump = false;                   // also write DIR/execute.candump.log
+  // Map current / torque actual into TPDO2 (the bus budget counts 4 more bytes per node) and
+  // feed the measured joint torque to the observer; false: 4-byte TPDO2, model torque.
+  bool torque_feedback = true;
+  std::vector<double> gear_ratios;  // per joint (motor / joint revolutions); empty: read 0x6091
   // Collision observer (null: disabled). Chain order = joint order.
   std::shared_ptr<const RigidBodyModel> observer_model;
   double observer_gain = 50.0;                   // [1/s] first-order K
@@ -162,9 +195,18 @@ const char* stop_reason_name(StopReason reason);  // "finished", "following-erro
 
 struct ArmExecutorResult {
   StopReason reason = StopReason::Finished;
-  std::string message;      // why, naming joint / sample
-  std::string final_state;  // master state at the end ("Stopped", "Idle", ...)
-  long cycles = 0;          // executed (= log rows)
+  std::string message;  // why, naming joint / sample
+  // What is known of the drives at the end: the master's state ("stopped", "idle", ...), or,
+  // after bus-off / a transport error, "unknown (bus off)" / "unknown (transport error)": the
+  // disable commands could not be delivered, so the drives are NOT known to be stopped (they
+  // hold their last set-point until their own heartbeat / SYNC supervision acts).
+  std::string final_state;
+  bool drives_state_known = true;  // false after bus-off / transport error
+  std::string master_state;        // the master's own view, always (e.g. "stopped")
+  double stop_time = -1.0;         // [s] after the start (simulated on sim) when the stop triggered
+  int stop_joint = -1;             // the joint the trigger names, -1 for none
+  double stop_value = 0.0;         // following error [rad] / residual [N m] of the trigger
+  long cycles = 0;                 // executed (= log rows)
   long plan_samples_streamed = 0;
   long deadline_misses = 0;  // cycles that started more than one period late
   double period_error_p50_us = 0, period_error_p99_us = 0, period_error_max_us = 0;
@@ -176,6 +218,11 @@ struct ArmExecutorResult {
   std::string realtime_note;
   bool observer_enabled = false;
   std::string observer_note;
+  std::string observer_torque;             // "measured", "model", "" (observer disabled)
+  std::vector<double> observer_threshold;  // [N m] per joint, as used
+  double max_observer_ratio = 0.0;         // max over streaming of |r_i| / threshold_i
+  // Bus "sim": each simulated drive's power state at the end (what the drives really did).
+  std::vector<std::string> sim_drive_states;
   long frames_sent = 0, frames_received = 0, malformed_received = 0;
   std::string log_csv, candump_log;
 };

@@ -229,6 +229,8 @@ void SimulatedCia402DriveConfig::validate() const {
           "quick_stop_deceleration", "positive", quick_stop_deceleration);
   require(std::isfinite(boot_time) && boot_time >= 0, where, "boot_time", "non-negative",
           boot_time);
+  require(std::isfinite(rated_current) && rated_current > 0, where, "rated_current", "positive",
+          rated_current);
 }
 
 PcrMotorParameters SimulatedCia402Drive::default_motor() {
@@ -275,6 +277,43 @@ std::uint16_t SimulatedCia402Drive::statusword() const {
 void SimulatedCia402Drive::inject_fault_at(double t, std::uint16_t error_code) {
   inject_fault_time_ = t;
   inject_fault_code_ = error_code;
+}
+
+void SimulatedCia402Drive::apply_external_torque(double t_from, double torque, double t_until) {
+  if (!std::isfinite(t_from) || !std::isfinite(torque) || std::isnan(t_until) ||
+      !(t_until > t_from))
+    throw Error(
+        "simulated cia402 drive: external torque needs finite t_from < t_until and a "
+        "finite torque");
+  if (external_count_ >= kMaxExternalTorques)
+    throw Error("simulated cia402 drive: at most " + std::to_string(kMaxExternalTorques) +
+                " external torque steps");
+  external_[external_count_++] = {t_from, t_until, torque};
+}
+
+void SimulatedCia402Drive::set_external_torque_input(double torque) {
+  external_input_ = std::isfinite(torque) ? torque : 0.0;
+}
+
+double SimulatedCia402Drive::external_torque(double t) const {
+  double sum = external_input_;
+  for (int i = 0; i < external_count_; ++i)
+    if (t >= external_[i].from && t < external_[i].until) sum += external_[i].torque;
+  return sum;
+}
+
+double SimulatedCia402Drive::rated_torque() const {
+  return config_.motor.torque_constant * config_.rated_current;
+}
+
+cia402::Tpdo2 SimulatedCia402Drive::tpdo2() const {
+  cia402::Tpdo2 pdo;
+  pdo.velocity_actual = velocity_counts();
+  pdo.has_torque = mapping_count_[2] == cia402::kTpdo2Entries.size();
+  pdo.current_actual = cia402::per_mille(reported_current_, config_.rated_current);
+  pdo.torque_actual =
+      cia402::per_mille(config_.motor.torque_constant * reported_current_, rated_torque());
+  return pdo;
 }
 
 void SimulatedCia402Drive::delay_feedback_cycles(int cycles) {
@@ -405,6 +444,11 @@ void SimulatedCia402Drive::handle_sdo(const Frame& frame) {
     case cia402::kVelocityActual: size = 4; break;
     case cia402::kTargetPosition: size = 4, writable = true; break;
     case cia402::kHeartbeatTime: size = 2, writable = true; break;
+    case cia402::kMotorRatedCurrent: size = 4; break;
+    case cia402::kMotorRatedTorque: size = 4; break;
+    case cia402::kTorqueActual: size = 2; break;
+    case cia402::kCurrentActual: size = 2; break;
+    case cia402::kGearRatio: size = sub == 0 ? 1 : 4; break;
     case cia402::kRpdo1Mapping: mapping = 0; break;
     case cia402::kTpdo1Mapping: mapping = 1; break;
     case cia402::kTpdo2Mapping: mapping = 2; break;
@@ -433,7 +477,11 @@ void SimulatedCia402Drive::handle_sdo(const Frame& frame) {
     if (request.size != expected_size) return sdo_abort(index, sub, abort::kLengthMismatch);
     if (nmt_ == canopen::NmtState::Operational) return sdo_abort(index, sub, abort::kDeviceState);
     if (sub == 0) {
-      if (request.value != 0 && request.value != static_cast<std::uint32_t>(fixed))
+      const bool velocity_only =
+          mapping == 2 &&
+          request.value == static_cast<std::uint32_t>(cia402::kTpdo2VelocityOnlyEntries);
+      if (request.value != 0 && request.value != static_cast<std::uint32_t>(fixed) &&
+          !velocity_only)
         return sdo_abort(index, sub, abort::kMappingTooLong);
       mapping_count_[mapping] = static_cast<std::uint8_t>(request.value);
     } else {
@@ -445,10 +493,29 @@ void SimulatedCia402Drive::handle_sdo(const Frame& frame) {
     return;
   }
 
-  if (sub != 0) return sdo_abort(index, sub, abort::kSubindexDoesNotExist);
+  if (sub != 0 && !(index == cia402::kGearRatio && sub <= 2))
+    return sdo_abort(index, sub, abort::kSubindexDoesNotExist);
   if (!write) {
     std::uint32_t value = 0;
+    const double gear = config_.motor.gear_ratio;
+    const bool integer_gear = gear == std::round(gear) && gear < 4e9;
     switch (index) {
+      case cia402::kMotorRatedCurrent:
+        value = static_cast<std::uint32_t>(std::lround(1e3 * config_.rated_current));  // mA
+        break;
+      case cia402::kMotorRatedTorque:
+        value = static_cast<std::uint32_t>(std::lround(1e3 * rated_torque()));  // mN m
+        break;
+      case cia402::kTorqueActual: value = static_cast<std::uint16_t>(tpdo2().torque_actual); break;
+      case cia402::kCurrentActual:
+        value = static_cast<std::uint16_t>(tpdo2().current_actual);
+        break;
+      case cia402::kGearRatio:
+        value = sub == 0 ? 2u
+                : sub == 1
+                    ? static_cast<std::uint32_t>(integer_gear ? gear : std::round(1e3 * gear))
+                    : (integer_gear ? 1u : 1000u);
+        break;
       case cia402::kErrorCode: value = error_code_; break;
       case cia402::kControlword: value = controlword_; break;
       case cia402::kStatusword: value = statusword(); break;
@@ -616,6 +683,15 @@ void SimulatedCia402Drive::run_loop(double dt) {
       default: driving = false; break;
     }
     if (power_ == PowerState::Fault) driving = false;
+    if (!driving && config_.holding_brake) {
+      // The brake holds the joint: no motion, no current, whatever the external torque.
+      brake_engaged_ = true;
+      velocity_integral_ = 0.0;
+      if (plant_.velocity() != 0.0) plant_.reset(plant_.angle(), 0.0);
+      current_time_ += h;
+      continue;
+    }
+    brake_engaged_ = false;
     double current = 0.0;
     if (driving) {
       const double error = (velocity_command - v) * gear;  // motor side [rad/s]
@@ -626,7 +702,10 @@ void SimulatedCia402Drive::run_loop(double dt) {
     } else {
       velocity_integral_ = 0.0;
     }
-    plant_.step(current, config_.load_torque, h);
+    // The environment's torque pushes the output: it enters as a negative load torque.
+    plant_.step(current, config_.load_torque - external_torque(time_ + k * h), h);
+    current_integral_ += plant_.current() * h;
+    current_time_ += h;
   }
 }
 
@@ -656,7 +735,9 @@ void SimulatedCia402Drive::step(double t, double dt, FrameSink& sink) {
     }
     std::array<Frame, 2>& slot = tpdo_history_[tpdo_written_ % tpdo_history_.size()];
     slot[0] = cia402::encode_tpdo1(node, {statusword(), actual});
-    slot[1] = cia402::encode_tpdo2(node, {velocity_counts()});
+    reported_current_ = current_time_ > 0.0 ? current_integral_ / current_time_ : 0.0;
+    current_integral_ = current_time_ = 0.0;
+    slot[1] = cia402::encode_tpdo2(node, tpdo2());
     ++tpdo_written_;
     if (tpdo_written_ > feedback_delay_)
       tpdos_due = &tpdo_history_[(tpdo_written_ - 1 - feedback_delay_) % tpdo_history_.size()];
@@ -673,7 +754,7 @@ void SimulatedCia402Drive::step(double t, double dt, FrameSink& sink) {
   reply_count_ = 0;
   if (tpdos_due != nullptr) {
     if (mapping_count_[1] == cia402::kTpdo1Entries.size()) emit(sink, (*tpdos_due)[0], t);
-    if (mapping_count_[2] == cia402::kTpdo2Entries.size()) emit(sink, (*tpdos_due)[1], t);
+    if (mapping_count_[2] != 0) emit(sink, (*tpdos_due)[1], t);
   }
   if (heartbeat_ms_ > 0 && nmt_ != canopen::NmtState::Initialising && t >= next_heartbeat_) {
     emit(sink, canopen::encode_heartbeat(node, nmt_), t);

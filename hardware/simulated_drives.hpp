@@ -28,8 +28,12 @@
 //
 // SimulatedCia402Drive (one CANopen node, see the header of cia402.hpp for the fixed PDO
 // mapping): NMT state (boot-up message after power-up and after reset node / reset comm), SDO
-// server for 0x1017, 0x1600/0x1A00/0x1A01 (only the fixed mapping is accepted), 0x603F, 0x6040,
-// 0x6041, 0x6060, 0x6061, 0x6064, 0x6065, 0x606C, 0x607A; unknown object -> abort 0x06020000,
+// server for 0x1017, 0x1600/0x1A00/0x1A01 (only the fixed mapping is accepted; TPDO2 with 1
+// entry — velocity, the power-on default — or 3 — velocity, current, torque), 0x603F, 0x6040,
+// 0x6041, 0x6060, 0x6061, 0x6064, 0x6065, 0x606C, 0x6075 (rated current, mA), 0x6076 (rated
+// torque = k_t x rated current, mN m), 0x6077 / 0x6078 (torque / current actual, per mille),
+// 0x607A, 0x6091:01/02 (gear ratio as motor / shaft revolutions: G/1 for an integer G, else
+// round(1000 G)/1000); unknown object -> abort 0x06020000,
 // unknown sub-index -> 0x06090011, write to a read-only object -> 0x06010002, wrong size ->
 // 0x06070010. The CiA 402 power state machine follows the controlword (RPDO1 or SDO). On SYNC
 // (NMT operational): the TPDOs of the state at the SYNC go out, and the last RPDO target becomes
@@ -41,6 +45,18 @@
 // quick_stop_deceleration and holds in Quick stop active (quick stop option code 6). Fault reaction
 // decelerates the same way, then Fault. Fault injection for tests: enter fault at a time, stop
 // answering (every output dropped) from a time, deliver the TPDOs k SYNC cycles late.
+//
+// External torque (a collision, a push, an arm's gravity and coupling): a joint-side torque
+// tau_e [N m] that the ENVIRONMENT applies at the gearbox output (positive accelerates positive
+// rotation: the sign of solvers/momentum_observer.hpp), scheduled as steps
+// (apply_external_torque) and/or held from the host (set_external_torque_input). It enters the
+// mechanics as load_torque - tau_e at the output, evaluated at every loop substep, so the
+// drive's own loop reacts as a real one does: the following error grows, the PI integrator
+// winds up, the current rises (up to the current limit). The TPDO2 current / torque actual are
+// the mean motor current (and k_t times it) over the SYNC period before the SYNC, in per mille
+// of the rated current / torque (what a drive with a torque-actual filter of one cycle reports).
+// With holding_brake, a joint that is not driven (not Operation enabled, Quick stop active or
+// Fault reaction active) is held at rest by its brake: external torques do not move it.
 #include <array>
 #include <cstdint>
 
@@ -136,6 +152,8 @@ struct SimulatedCia402DriveConfig {
   double sync_period = 1e-3;              // [s] expected SYNC period (velocity feed-forward)
   double quick_stop_deceleration = 20.0;  // [rad/s^2] joint side
   double boot_time = 0.0;                 // [s] from power-up / reset to the boot-up message
+  double rated_current = 5.0;             // [A] motor rated current (0x6075)
+  bool holding_brake = false;             // see the header
   // Throws trajcal::Error naming the field.
   void validate() const;
 };
@@ -154,7 +172,18 @@ class SimulatedCia402Drive {
   void drop_output_from(double t) { drop_from_ = t; }
   void delay_feedback_cycles(int cycles);  // 0..kMaxFeedbackDelay
 
+  // External torque at the joint [N m] (see the header): a step of `torque` on [t_from,
+  // t_until) of simulated time, summed with the other steps (at most kMaxExternalTorques;
+  // throws trajcal::Error beyond, or for non-finite values / t_until <= t_from).
+  void apply_external_torque(double t_from, double torque, double t_until = 1e300);
+  void clear_external_torques() { external_count_ = 0; }
+  // A torque added from now until the next call (for a host coupling joints through an arm).
+  void set_external_torque_input(double torque);
+  // The total external torque at simulated time t [N m].
+  double external_torque(double t) const;
+
   static constexpr int kMaxFeedbackDelay = 15;
+  static constexpr int kMaxExternalTorques = 8;
 
   canopen::NmtState nmt_state() const { return nmt_; }
   cia402::PowerState power_state() const { return power_; }
@@ -168,6 +197,10 @@ class SimulatedCia402Drive {
   std::uint16_t heartbeat_period_ms() const { return heartbeat_ms_; }
   const SimulatedDriveCounters& counters() const { return counters_; }
   const PcrMotorPlant& motor() const { return plant_; }
+  double rated_torque() const;  // [N m] motor side, k_t x rated_current
+  // Mean motor current over the SYNC period before the last SYNC [A] (what TPDO2 reports).
+  double reported_current() const { return reported_current_; }
+  bool brake_engaged() const { return brake_engaged_; }
 
  private:
   void reset_communication();
@@ -181,6 +214,7 @@ class SimulatedCia402Drive {
   void run_loop(double dt);
   std::int32_t position_counts() const;
   std::int32_t velocity_counts() const;
+  cia402::Tpdo2 tpdo2() const;
 
   SimulatedCia402DriveConfig config_;
   PcrMotorPlant plant_;
@@ -211,6 +245,16 @@ class SimulatedCia402Drive {
   std::uint16_t inject_fault_code_ = 0;
   double drop_from_ = 1e300;
   int feedback_delay_ = 0;
+  struct ExternalTorque {
+    double from = 0.0, until = 0.0, torque = 0.0;
+  };
+  std::array<ExternalTorque, kMaxExternalTorques> external_{};
+  int external_count_ = 0;
+  double external_input_ = 0.0;    // [N m] from set_external_torque_input
+  double current_integral_ = 0.0;  // [A s] since the last SYNC
+  double current_time_ = 0.0;      // [s] since the last SYNC
+  double reported_current_ = 0.0;  // [A] mean over the last SYNC period
+  bool brake_engaged_ = false;
   // TPDO1 + TPDO2 of the last kMaxFeedbackDelay + 1 SYNCs (ring)
   std::array<std::array<Frame, 2>, kMaxFeedbackDelay + 1> tpdo_history_{};
   int tpdo_written_ = 0;

@@ -151,6 +151,108 @@ void check_pcr_reference_reachable(const PcrModel& model, const PcrReference& re
   }
 }
 
+// --- the system controller (commander, robot controller, motor loops)
+// -----------------------------
+
+PcrSystemController::PcrSystemController(const PcrModel& model, const PcrSimParameters& params)
+    : model_(model),
+      controller_(params.controller),
+      max_joint_speed_(params.pid.max_motor_speed),
+      n_(model.num_arms()),
+      cc_(model, params.cc),
+      pid_(model, params.pid),
+      commander_(params.commander) {
+  for (int i = 0; i < n_; ++i) motor_control_.emplace_back(params.motor_control);
+  if (controller_ == PcrControllerKind::ModelBased) {
+    PcrModelBasedParameters control = params.model;
+    if (control.friction_force < 0) control.friction_force = params.plant.friction_force;
+    model_control_ = std::make_unique<PcrModelBasedController>(model, control);
+  }
+  setpoint_position_.setZero(n_);
+  setpoint_velocity_.setZero(n_);
+  joint_ramp_.setZero(n_);
+  currents_.setZero(n_);
+}
+
+const PcrCommanderOutput& PcrSystemController::tick(const PcrCommanderInput& in,
+                                                    const PcrArmVector& measured_velocity,
+                                                    double dt) {
+  // 1. Commander.
+  const PcrCommanderOutput& out = commander_.tick(in);
+  // 2. Robot controller -> motor set points.
+  const bool entering = out.control != last_control_;
+  const bool new_reading = in.tracker == PcrTrackerReading::Valid;
+  const Eigen::Vector2d& ee = in.ee;
+  const Eigen::Vector2d& goal = in.goal;
+  motor_mode_ = out.motor_mode;
+  PcrArmVector kappa(n_);
+  for (int i = 0; i < n_; ++i) kappa[i] = model_.curvature(in.motor_angles[i]);
+  const Clock::time_point start = Clock::now();
+  bool timed = false;
+  switch (out.control) {
+    case PcrRobotControl::TaskSpace:
+      timed = true;
+      if (controller_ == PcrControllerKind::ModelBased) {
+        if (entering) model_control_->reset(in.motor_angles, ee);
+        const PcrModelBasedResult& r = model_control_->update(ee, new_reading, goal, dt);
+        setpoint_position_ = r.position;
+        setpoint_velocity_ = r.velocity;
+        motor_mode_ = PcrMotorMode::Position;
+      } else {
+        if (entering) pid_.reset();
+        const PcrArmVector& q_dot = controller_ == PcrControllerKind::DifferentialCc
+                                        ? cc_.update(ee, goal, kappa, dt).q_dot
+                                        : pid_.update(ee, goal, kappa, dt).q_dot;
+        setpoint_velocity_ = q_dot;
+        setpoint_position_ = in.motor_angles;
+        motor_mode_ = PcrMotorMode::Velocity;
+      }
+      break;
+    case PcrRobotControl::Hold:
+      setpoint_position_ = out.hold_angles;
+      setpoint_velocity_.setZero(n_);
+      break;
+    case PcrRobotControl::JointPosition: {
+      // Ramp the set point to the joint goal at the controllers' motor-speed bound.
+      if (entering) joint_ramp_ = in.motor_angles;
+      const double max_step = max_joint_speed_ * dt;
+      for (int i = 0; i < n_; ++i) {
+        const double d = std::clamp(in.joint_goal[i] - joint_ramp_[i], -max_step, max_step);
+        joint_ramp_[i] += d;
+        setpoint_velocity_[i] = d / dt;
+      }
+      setpoint_position_ = joint_ramp_;
+      break;
+    }
+    case PcrRobotControl::Home:
+      setpoint_position_.setZero(n_);
+      setpoint_velocity_.setZero(n_);
+      break;
+    case PcrRobotControl::None:
+      setpoint_position_ = in.motor_angles;
+      setpoint_velocity_.setZero(n_);
+      break;
+  }
+  if (timed) {
+    controller_us_ += microseconds_since(start);
+    ++controller_calls_;
+  }
+  last_control_ = out.control;
+  // 3. Motor loops -> current commands.
+  PcrMotorSetpoint sp;
+  sp.mode = motor_mode_;
+  for (int i = 0; i < n_; ++i) {
+    sp.position = setpoint_position_[i];
+    sp.velocity = setpoint_velocity_[i];
+    currents_[i] = motor_control_[i].update(sp, in.motor_angles[i], measured_velocity[i], dt);
+  }
+  return out;
+}
+
+double PcrSystemController::controller_update_us() const {
+  return controller_calls_ ? controller_us_ / controller_calls_ : 0.0;
+}
+
 // --- the simulated robot and its system controller -----------------------------------------------
 
 namespace {
@@ -162,9 +264,7 @@ class Simulation {
         p_(params),
         n_(model.num_arms()),
         rod_(model, params.plant.rod),
-        cc_(model, params.cc),
-        pid_(model, params.pid),
-        commander_(params.commander),
+        system_(model, params),
         rng_(params.tracker.seed) {
     if (!(p_.control_period > 0) || !(p_.tracker.rate > 0) || !(p_.log_rate > 0))
       throw Error("PCR simulation: control period, tracker rate and log rate must be > 0");
@@ -174,22 +274,12 @@ class Simulation {
     motor.gear_ratio = model.params().gear_ratio;
     motor.spindle_radius = model.params().spindle_radius;
     motor.tendon_deadband = p_.plant.tendon_deadband;
-    for (int i = 0; i < n_; ++i) {
-      plants_.emplace_back(motor, 0.0);
-      motor_control_.emplace_back(p_.motor_control);
-    }
-    if (p_.controller == PcrControllerKind::ModelBased) {
-      PcrModelBasedParameters control = p_.model;
-      if (control.friction_force < 0) control.friction_force = p_.plant.friction_force;
-      model_control_ = std::make_unique<PcrModelBasedController>(model, control);
-    }
+    for (int i = 0; i < n_; ++i) plants_.emplace_back(motor, 0.0);
     tracker_every_ = std::max(1L, std::lround(1.0 / (p_.tracker.rate * p_.control_period)));
     log_every_ = std::max(1L, std::lround(1.0 / (p_.log_rate * p_.control_period)));
     tension_.setZero(n_);
-    setpoint_position_.setZero(n_);
-    setpoint_velocity_.setZero(n_);
-    joint_ramp_.setZero(n_);
     effective_.setZero(n_);
+    velocity_.setZero(n_);
     // The robot starts at rest at home.
     const PcrRodResult r = rod_.solve(effective_, PcrRodLoads{});
     if (!r.success()) throw Error("PCR simulation: the rod model fails at home: " + r.message);
@@ -200,14 +290,8 @@ class Simulation {
 
   double time() const { return tick_ * p_.control_period; }
   const Eigen::Vector2d& ee() const { return ee_; }
-  PcrCommanderState state() const { return commander_.state(); }
+  PcrCommanderState state() const { return system_.commander().state(); }
   PcrTrackResult& result() { return result_; }
-
-  PcrArmVector measured_angles() const {
-    PcrArmVector q(n_);
-    for (int i = 0; i < n_; ++i) q[i] = plants_[i].measured_position();
-    return q;
-  }
 
   // One control period. Returns the commander's output of this tick.
   const PcrCommanderOutput& step(PcrUserCommand command, const Eigen::Vector2d& goal,
@@ -217,90 +301,29 @@ class Simulation {
     // 1. Tracker.
     PcrCommanderInput in;
     in.time = t;
-    bool new_reading = false;
     if (tick_ % tracker_every_ == 0) {
       if (p_.tracker.dropout_probability > 0 && uniform_(rng_) < p_.tracker.dropout_probability) {
         in.tracker = PcrTrackerReading::Missing;
       } else {
         ee_measured_ = ee_ + p_.tracker.noise * Eigen::Vector2d(normal_(rng_), normal_(rng_));
         in.tracker = PcrTrackerReading::Valid;
-        new_reading = true;
       }
     }
     in.ee = ee_measured_;
     in.goal = goal;
     in.joint_goal = joint_goal;
-    in.motor_angles = measured_angles();
+    in.motor_angles.resize(n_);
+    for (int i = 0; i < n_; ++i) in.motor_angles[i] = plants_[i].measured_position();
     in.reference_finished = reference_finished;
     in.command = command;
-    // 2. Commander.
-    const PcrCommanderOutput& out = commander_.tick(in);
-    // 3. Robot controller -> motor set points.
-    const bool entering = out.control != last_control_;
-    PcrMotorSetpoint sp;
-    sp.mode = out.motor_mode;
-    PcrArmVector kappa(n_);
-    for (int i = 0; i < n_; ++i) kappa[i] = model_.curvature(in.motor_angles[i]);
-    const Clock::time_point start = Clock::now();
-    bool timed = false;
-    switch (out.control) {
-      case PcrRobotControl::TaskSpace:
-        timed = true;
-        if (p_.controller == PcrControllerKind::ModelBased) {
-          if (entering) model_control_->reset(in.motor_angles, ee_measured_);
-          const PcrModelBasedResult& r =
-              model_control_->update(ee_measured_, new_reading, goal, dt);
-          setpoint_position_ = r.position;
-          setpoint_velocity_ = r.velocity;
-          sp.mode = PcrMotorMode::Position;
-        } else {
-          if (entering) pid_.reset();
-          const PcrArmVector& q_dot = p_.controller == PcrControllerKind::DifferentialCc
-                                          ? cc_.update(ee_measured_, goal, kappa, dt).q_dot
-                                          : pid_.update(ee_measured_, goal, kappa, dt).q_dot;
-          setpoint_velocity_ = q_dot;
-          setpoint_position_ = in.motor_angles;
-          sp.mode = PcrMotorMode::Velocity;
-        }
-        break;
-      case PcrRobotControl::Hold:
-        setpoint_position_ = out.hold_angles;
-        setpoint_velocity_.setZero(n_);
-        break;
-      case PcrRobotControl::JointPosition: {
-        // Ramp the set point to the joint goal at the controllers' motor-speed bound.
-        if (entering) joint_ramp_ = in.motor_angles;
-        const double max_step = p_.pid.max_motor_speed * dt;
-        for (int i = 0; i < n_; ++i) {
-          const double d = std::clamp(joint_goal[i] - joint_ramp_[i], -max_step, max_step);
-          joint_ramp_[i] += d;
-          setpoint_velocity_[i] = d / dt;
-        }
-        setpoint_position_ = joint_ramp_;
-        break;
-      }
-      case PcrRobotControl::Home:
-        setpoint_position_.setZero(n_);
-        setpoint_velocity_.setZero(n_);
-        break;
-      case PcrRobotControl::None:
-        setpoint_position_ = in.motor_angles;
-        setpoint_velocity_.setZero(n_);
-        break;
-    }
-    if (timed) {
-      controller_us_ += microseconds_since(start);
-      ++controller_calls_;
-    }
-    last_control_ = out.control;
-    // 4-5. Motor loops and plants. The load is the tendon tension of the last equilibrium.
+    // 2-4. Commander, robot controller, motor loops.
+    for (int i = 0; i < n_; ++i) velocity_[i] = plants_[i].velocity();
+    const PcrCommanderOutput& out = system_.tick(in, velocity_, dt);
+    // 5. Plants. The load is the tendon tension of the last equilibrium.
     const double rm = model_.params().spindle_radius;
     for (int i = 0; i < n_; ++i) {
-      sp.position = setpoint_position_[i];
-      sp.velocity = setpoint_velocity_[i];
-      const double current =
-          motor_control_[i].update(sp, plants_[i].measured_position(), plants_[i].velocity(), dt);
-      plants_[i].step(current, plants_[i].tendon_engaged() ? tension_[i] * rm : 0.0, dt);
+      plants_[i].step(system_.currents()[i], plants_[i].tendon_engaged() ? tension_[i] * rm : 0.0,
+                      dt);
       effective_[i] = std::clamp(plants_[i].effective_motor_angle(), -model_.max_motor_angle(),
                                  model_.max_motor_angle());
     }
@@ -336,11 +359,11 @@ class Simulation {
         s.motor_velocity[i] = plants_[i].velocity();
         s.current[i] = plants_[i].current();
       }
-      s.setpoint_position = setpoint_position_;
-      s.setpoint_velocity = setpoint_velocity_;
+      s.setpoint_position = system_.setpoint_position();
+      s.setpoint_velocity = system_.setpoint_velocity();
       s.tendon_tension = tension_;
       s.state = out.state;
-      s.motor_mode = sp.mode;
+      s.motor_mode = system_.motor_mode();
       result_.log.push_back(s);
     }
     ++tick_;
@@ -349,11 +372,12 @@ class Simulation {
 
   void finish(Clock::time_point wall_start) {
     result_.ticks = tick_;
-    result_.controller_update_us = controller_calls_ ? controller_us_ / controller_calls_ : 0.0;
+    result_.controller_update_us = system_.controller_update_us();
     result_.plant_solve_us = plant_calls_ ? plant_us_ / plant_calls_ : 0.0;
     result_.wall_time_s = std::chrono::duration<double>(Clock::now() - wall_start).count();
-    for (std::size_t i = 0; i < commander_.log_size(); ++i)
-      result_.transitions.push_back(commander_.log(i));
+    const PcrCommander& commander = system_.commander();
+    for (std::size_t i = 0; i < commander.log_size(); ++i)
+      result_.transitions.push_back(commander.log(i));
   }
 
  private:
@@ -361,21 +385,16 @@ class Simulation {
   PcrSimParameters p_;
   int n_;
   PcrRodModel rod_;
-  DifferentialCcController cc_;
-  PrismaticPidController pid_;
-  std::unique_ptr<PcrModelBasedController> model_control_;
-  PcrCommander commander_;
+  PcrSystemController system_;
   std::vector<PcrMotorPlant> plants_;
-  std::vector<PcrMotorController> motor_control_;
   std::mt19937_64 rng_;
   std::normal_distribution<double> normal_{0.0, 1.0};
   std::uniform_real_distribution<double> uniform_{0.0, 1.0};
   long tick_ = 0, tracker_every_ = 1, log_every_ = 1;
   Eigen::Vector2d ee_ = Eigen::Vector2d::Zero(), ee_measured_ = Eigen::Vector2d::Zero();
-  PcrArmVector tension_, setpoint_position_, setpoint_velocity_, joint_ramp_, effective_;
-  PcrRobotControl last_control_ = PcrRobotControl::None;
-  double controller_us_ = 0.0, plant_us_ = 0.0;
-  long controller_calls_ = 0, plant_calls_ = 0;
+  PcrArmVector tension_, effective_, velocity_;
+  double plant_us_ = 0.0;
+  long plant_calls_ = 0;
   PcrTrackResult result_;
 };
 

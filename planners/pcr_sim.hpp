@@ -137,6 +137,48 @@ struct PcrSimParameters {
   double start_timeout = 30.0;  // reaching the start of a reference / a point goal [s]
 };
 
+// The thesis's system controller without the robot (thesis §3.2): per control period the
+// commander (Tables 3 and 5), the robot controller of its state (differential CC, prismatic PID
+// or the model-based one, Velocity / Position motor set points) and the per-motor current loops
+// (Table 2). Shared by the simulator below and the PCR executor on the ODRI boards
+// (hardware/pcr_executor.hpp), so both run exactly the same control. Uses params.controller,
+// cc, pid, model (friction_force < 0: params.plant.friction_force), motor_control and
+// commander. Allocation-free per tick.
+class PcrSystemController {
+ public:
+  PcrSystemController(const PcrModel& model, const PcrSimParameters& params);
+
+  // in.ee: the latest tracker reading (held between readings; in.tracker == Valid marks a new
+  // one); in.motor_angles: measured [rad]; measured_velocity [rad/s] per motor; dt [s].
+  // Returns the commander's output; currents() then holds the motor current commands [A].
+  const PcrCommanderOutput& tick(const PcrCommanderInput& in, const PcrArmVector& measured_velocity,
+                                 double dt);
+
+  const PcrArmVector& currents() const { return currents_; }
+  const PcrArmVector& setpoint_position() const { return setpoint_position_; }  // [rad]
+  const PcrArmVector& setpoint_velocity() const { return setpoint_velocity_; }  // [rad/s]
+  PcrMotorMode motor_mode() const { return motor_mode_; }
+  const PcrCommander& commander() const { return commander_; }
+  PcrControllerKind controller() const { return controller_; }
+  double controller_update_us() const;  // mean robot-controller update (TaskSpace ticks)
+
+ private:
+  const PcrModel& model_;
+  PcrControllerKind controller_;
+  double max_joint_speed_;
+  int n_;
+  DifferentialCcController cc_;
+  PrismaticPidController pid_;
+  std::unique_ptr<PcrModelBasedController> model_control_;
+  PcrCommander commander_;
+  std::vector<PcrMotorController> motor_control_;
+  PcrArmVector setpoint_position_, setpoint_velocity_, joint_ramp_, currents_;
+  PcrMotorMode motor_mode_ = PcrMotorMode::Off;
+  PcrRobotControl last_control_ = PcrRobotControl::None;
+  double controller_us_ = 0.0;
+  long controller_calls_ = 0;
+};
+
 // One logged instant.
 struct PcrSimSample {
   double t = 0.0;

@@ -99,7 +99,7 @@ foreach(test problems_test_no_alloc planners_test_nurbs_no_alloc planners_test_f
              problems_test_pcr_model problems_test_pcr_motor planners_test_pcr_control
              solvers_test_pcr_rod planners_test_pcr_sim
              problems_test_dynamics solvers_test_momentum_observer
-             hardware_test_simulated_drives hardware_test_executor
+             hardware_test_simulated_drives hardware_test_executor hardware_test_pcr_executor
              calibration_test_learned_fk)
   if(TARGET ${test})
     target_sources(${test} PRIVATE ${CMAKE_CURRENT_SOURCE_DIR}/support/allocation_counter.cpp)

@@ -2,12 +2,13 @@
 # one CiA 402 node per joint on one CAN bus. Format (apps/cmd_execute.cpp):
 #   bitrate [bit/s], cycle_rate [Hz] (the plan is resampled to it), heartbeat_period_ms,
 #   following_error_limit [rad], start_tolerance [rad], stop_deceleration [rad/s^2],
-#   acceleration_limit [rad/s^2] (URDF has none), observer_threshold [N m],
-#   joints: NAME: {node: 1..127, counts_per_radian, acceleration_limit}.
-# Bus budget: 8 drives with the fixed PDO mapping need ~2.7 Mbit/s at 1 kHz, so on a real
-# 1 Mbit/s bus `trajcal execute` refuses 1000 Hz; 250 Hz fits (69 %). The simulated bus is not
-# bandwidth-limited (the budget is printed, not enforced). Use cycle_rate: 250 on hardware, or
-# split the arm over several buses.
+#   acceleration_limit [rad/s^2] (URDF has none), observer_threshold [N m], torque_feedback,
+#   joints: NAME: {node: 1..127, counts_per_radian, acceleration_limit, gear_ratio}.
+# Bus budget: 8 drives with the fixed PDO mapping (TPDO2 with current and torque actual) need
+# ~2.7 Mbit/s at 1 kHz, so on a real 1 Mbit/s bus `trajcal execute` refuses 1000 Hz; 250 Hz
+# is a warning (77 %), 200 Hz fits (62 %). The simulated bus is not bandwidth-limited (the
+# budget is printed, not enforced). Use cycle_rate: 200 on hardware, or split the arm over
+# several buses.
 bitrate: 1000000
 cycle_rate: 1000
 heartbeat_period_ms: 20

@@ -102,6 +102,28 @@ TEST(CliExecute, BadInputIsOneErrorLineAndExitTwo) {
                           "drives.yaml:2");
   expect_bad_input_result(run(base + write_plan("s.csv").string() + " --bus socketcan:can0"),
                           "socketcan:can0");
+  const fs::path feedback = scratch() / "feedback.yaml";
+  std::ofstream(feedback) << "bitrate: 1000000\ntorque_feedback: maybe\n";
+  expect_bad_input_result(
+      run(base + write_plan("f.csv").string() + " --drives " + feedback.string()),
+      "feedback.yaml:2");
+  const fs::path gears = scratch() / "gears.yaml";
+  std::ofstream(gears) << "joints:\n  joint1: {gear_ratio: 100}\n";
+  expect_bad_input_result(run(base + write_plan("g.csv").string() + " --drives " + gears.string()),
+                          "gear_ratio");
+}
+
+// The JSON result says where the observer's torque came from and what the master saw.
+TEST(CliExecute, JsonNamesTheObserverTorqueSourceAndTheMasterState) {
+  const fs::path drives = scratch() / "model_torque.yaml";
+  std::ofstream(drives) << "torque_feedback: false\n";
+  const CliResult r = run("execute --robot seed-arm --plan " + write_plan("m.csv").string() +
+                          " --bus sim --no-realtime --json --drives " + drives.string());
+  ASSERT_EQ(r.code, 0) << r.err;
+  const auto j = nlohmann::json::parse(r.out);
+  EXPECT_EQ(j["final_state"], j["master_state"]);
+  EXPECT_TRUE(j["drives_state_known"].get<bool>());
+  if (j["observer"]["enabled"].get<bool>()) EXPECT_EQ(j["observer"]["torque"], "model");
 }
 
 }  // namespace

@@ -191,6 +191,26 @@ TEST(Cia402Codec, PdoLayoutsAndCounts) {
   cia402::Tpdo2 tpdo2;
   ASSERT_EQ(cia402::decode_tpdo2(frame, 3, tpdo2), DecodeResult::Ok);
   EXPECT_EQ(tpdo2.velocity_actual, -1000);
+  EXPECT_FALSE(tpdo2.has_torque);
+
+  // With torque feedback: velocity i32, current actual i16, torque actual i16 (per mille).
+  cia402::Tpdo2 with_torque;
+  with_torque.velocity_actual = 7;
+  with_torque.has_torque = true;
+  with_torque.current_actual = -2;
+  with_torque.torque_actual = 0x0102;
+  frame = cia402::encode_tpdo2(3, with_torque);
+  EXPECT_EQ(frame.size, 8);
+  EXPECT_EQ(bytes(frame), (std::vector<std::uint8_t>{7, 0, 0, 0, 0xFE, 0xFF, 0x02, 0x01}));
+  ASSERT_EQ(cia402::decode_tpdo2(frame, 3, tpdo2), DecodeResult::Ok);
+  EXPECT_TRUE(tpdo2.has_torque);
+  EXPECT_EQ(tpdo2.current_actual, -2);
+  EXPECT_EQ(tpdo2.torque_actual, 0x0102);
+  frame.size = 6;
+  EXPECT_EQ(cia402::decode_tpdo2(frame, 3, tpdo2), DecodeResult::Malformed);
+  EXPECT_EQ(cia402::per_mille(1.25, 2.5), 500);
+  EXPECT_EQ(cia402::per_mille(-1e9, 1.0), -32768);
+  EXPECT_EQ(cia402::per_mille(std::nan(""), 1.0), 0);
 
   EXPECT_EQ(cia402::radians_to_counts(1.0, 1000.0), 1000);
   EXPECT_EQ(cia402::radians_to_counts(-0.0016, 1000.0), -2);
@@ -357,6 +377,53 @@ TEST(Cia402Master, CspTracksARampWithBoundedFollowingError) {
   EXPECT_NEAR(rig.drives[0]->position(), 0.5, 5e-3);
   EXPECT_NEAR(rig.drives[1]->position(), 0.0, 5e-3);
   EXPECT_NEAR(rig.master.joint(0).velocity, speed, 0.05);
+}
+
+// Bring-up maps current / torque actual into TPDO2 and reads the rated current, rated torque
+// and gear ratio; a real external torque on the drive then shows as the joint torque the host
+// computes (per mille x rated torque x gear ratio), opposite to the push once the loop holds.
+TEST(Cia402Master, TorqueFeedbackIsMappedScaledAndFollowsAnExternalTorque) {
+  Cia402Rig rig({0.0, 0.2});
+  ASSERT_TRUE(rig.bring_up()) << rig.master.fault_reason();
+  EXPECT_TRUE(rig.master.torque_feedback());
+  for (int i = 0; i < 2; ++i) {
+    const Cia402JointFeedback& fb = rig.master.joint(i);
+    EXPECT_DOUBLE_EQ(fb.rated_current, 5.0);
+    EXPECT_DOUBLE_EQ(fb.rated_torque, 0.25);
+    EXPECT_DOUBLE_EQ(fb.gear_ratio, 100.0);
+  }
+  for (int i = 0; i < 20; ++i) rig.cycle();
+  EXPECT_TRUE(rig.master.joint(0).has_torque);
+  EXPECT_NEAR(rig.master.joint(0).joint_torque, 0.0, 0.05);
+  rig.drives[0]->apply_external_torque(rig.time(), -12.0);  // N m at the joint
+  for (int i = 0; i < 400; ++i) rig.cycle();
+  ASSERT_EQ(rig.master.state(), Cia402MasterState::Running) << rig.master.fault_reason();
+  const Cia402JointFeedback& pushed = rig.master.joint(0);
+  EXPECT_NEAR(pushed.joint_torque, 12.0, 0.1);  // the motors hold against the push
+  EXPECT_NEAR(pushed.current, 12.0 / (0.05 * 100.0), 0.01);
+  EXPECT_NEAR(pushed.motor_torque, 0.12, 1e-3);
+  EXPECT_NEAR(rig.master.joint(1).joint_torque, 0.0, 0.05);
+}
+
+TEST(Cia402Master, WithoutTorqueFeedbackTpdo2IsVelocityOnly) {
+  Cia402MasterConfig config;
+  config.joints = {{"j1", 1, kCountsPerRadian, 0.05}};
+  config.joints[0].torque_feedback = false;
+  Cia402Rig rig({0.1}, config);
+  ASSERT_TRUE(rig.bring_up()) << rig.master.fault_reason();
+  EXPECT_FALSE(rig.master.torque_feedback());
+  for (int i = 0; i < 10; ++i) rig.cycle();
+  EXPECT_FALSE(rig.master.joint(0).has_torque);
+  EXPECT_GT(rig.master.joint(0).tpdo2_frames, 5);
+  // The gear ratio given in the config is used without reading 0x6091.
+  Cia402MasterConfig geared;
+  geared.joints = {{"j1", 1, kCountsPerRadian, 0.05}};
+  geared.joints[0].gear_ratio = 50.0;
+  Cia402Rig rig2({0.1}, geared);
+  ASSERT_TRUE(rig2.bring_up()) << rig2.master.fault_reason();
+  EXPECT_DOUBLE_EQ(rig2.master.joint(0).gear_ratio, 50.0);
+  geared.joints[0].gear_ratio = std::nan("");
+  EXPECT_THROW(Cia402Master{geared}, Error);
 }
 
 TEST(Cia402Master, SdoAbortIsDecodedToTextInTheFaultReason) {

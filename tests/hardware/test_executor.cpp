@@ -3,13 +3,17 @@
 // log that says why. No wall-clock assertion (jitter figures are only printed).
 #include <gtest/gtest.h>
 
+#include <algorithm>
 #include <atomic>
 #include <cmath>
 #include <filesystem>
 #include <fstream>
+#include <iterator>
 #include <limits>
 #include <sstream>
 #include <thread>
+#include <utility>
+#include <vector>
 
 #include "hardware/cia402.hpp"
 #include "hardware/executor.hpp"
@@ -17,6 +21,7 @@
 #include "hardware/virtual_bus.hpp"
 #include "problems/error.hpp"
 #include "problems/robot.hpp"
+#include "solvers/momentum_observer.hpp"
 #include "tests/support/allocation_counter.hpp"
 
 namespace trajcal::can {
@@ -223,6 +228,55 @@ TEST(Executor, ShortPlanFinishesWithBoundedFollowingError) {
   EXPECT_GT(fs::file_size(r.candump_log), 1000u);
 }
 
+ArmExecutorParameters medarm_parameters(const std::string& log_name) {
+  const Robot robot = load_robot("medarm");
+  const Chain chain = robot.resolve_chain("left_arm");
+  const int n = chain.dof();
+  ArmExecutorParameters p = parameters(0, log_name);
+  for (int i = 0; i < n; ++i) {
+    p.limits.joint_names.push_back(chain.joint_names()[i]);
+    p.limits.lower.push_back(chain.lower_limits()[i]);
+    p.limits.upper.push_back(chain.upper_limits()[i]);
+    p.limits.velocity.push_back(chain.velocity_limits()[i]);
+    p.limits.acceleration.push_back(10.0);
+  }
+  p.observer_model =
+      std::make_shared<RigidBodyModel>(*robot.model, chain.base_frame(), chain.tip_frame());
+  return p;
+}
+
+RawPlan medarm_plan(const ArmExecutorParameters& p, double duration, double amplitude) {
+  RawPlan plan = smooth_plan(static_cast<int>(p.limits.joint_names.size()), duration, amplitude);
+  plan.joint_names = p.limits.joint_names;
+  return plan;
+}
+
+// Per joint |mean| + 5 sigma of the residual over the streamed rows of a log (the calibration
+// of planners/observer_scenario.hpp), and |mean| alone.
+struct Calibration {
+  std::vector<double> threshold, offset;
+};
+Calibration calibrate(const Log& log, const std::vector<std::string>& names, double sigma_factor,
+                      double floor) {
+  Calibration c;
+  for (const std::string& name : names) {
+    const auto it = std::find(log.header.begin(), log.header.end(), "residual_" + name);
+    EXPECT_NE(it, log.header.end()) << name;
+    const std::size_t index = static_cast<std::size_t>(it - log.header.begin());
+    double sum = 0, sum2 = 0;
+    long count = 0;
+    for (const auto& row : log.cells) {
+      if (row[1] != "plan") continue;
+      const double r = std::stod(row[index]);
+      sum += r, sum2 += r * r, ++count;
+    }
+    const double mean = sum / count, sigma = std::sqrt(std::max(0.0, sum2 / count - mean * mean));
+    c.offset.push_back(std::abs(mean));
+    c.threshold.push_back(std::max(floor, std::abs(mean) + sigma_factor * sigma));
+  }
+  return c;
+}
+
 // The 1 kHz loop (receive, master, monitors, set-points, send, simulated drives, log row,
 // candump) allocates nothing once streaming.
 TEST(Executor, StreamingCyclesAllocateNothing) {
@@ -237,6 +291,24 @@ TEST(Executor, StreamingCyclesAllocateNothing) {
   };
   const ArmExecutorResult r = ArmExecutor(p).run(smooth_plan(3, 1.0, 0.4));
   ASSERT_EQ(r.reason, StopReason::Finished) << r.message;
+  ASSERT_GT(r.cycles, 900);
+  EXPECT_EQ(at_900.news - at_300.news, 0) << "operator new calls in cycles 300..900";
+  EXPECT_EQ(at_900.mallocs - at_300.mallocs, 0) << "malloc calls in cycles 300..900";
+}
+
+// The same with the observer on the measured torque and the drives carrying medarm's arm.
+TEST(Executor, StreamingCyclesWithObserverAndArmAllocateNothing) {
+  if (!test::allocation_counting_enabled())
+    GTEST_SKIP() << "allocation counting is off (AddressSanitizer)";
+  ArmExecutorParameters p = medarm_parameters("no_alloc_observer");
+  test::AllocationCounts at_300{0, 0}, at_900{0, 0};
+  p.cycle_hook = [&](long cycle) {
+    if (cycle == 300) at_300 = test::allocation_counts();
+    if (cycle == 900) at_900 = test::allocation_counts();
+  };
+  const ArmExecutorResult r = ArmExecutor(p).run(medarm_plan(p, 1.0, 0.3));
+  ASSERT_EQ(r.reason, StopReason::Finished) << r.message;
+  ASSERT_EQ(r.observer_torque, "measured");
   ASSERT_GT(r.cycles, 900);
   EXPECT_EQ(at_900.news - at_300.news, 0) << "operator new calls in cycles 300..900";
   EXPECT_EQ(at_900.mallocs - at_300.mallocs, 0) << "malloc calls in cycles 300..900";
@@ -290,6 +362,10 @@ TEST(Executor, DelayedFeedbackEndsStopped) {
   p.sim.faults.delay_feedback_joint = 0;
   p.sim.faults.delay_feedback_cycles = 10;
   p.following_error_limit = 0.004;  // without delay: < 0.001 rad
+  // The first TPDO1 after enabling arrives 10 SYNCs late, i.e. exactly at the 10 ms watchdog:
+  // a floating-point tie that depends on the bring-up's length. 20 ms keeps this test on the
+  // following error (the watchdog has its own test above).
+  p.feedback_timeout = 0.02;
   const ArmExecutorResult r = ArmExecutor(p).run(smooth_plan(2, 1.0, 0.6));
   print(r);
   // Feedback 10 cycles late looks like a lag of 10 ms at up to 0.94 rad/s: following error.
@@ -297,6 +373,9 @@ TEST(Executor, DelayedFeedbackEndsStopped) {
   expect_complete_log(r);
 }
 
+// Bus-off: the stop commands cannot reach the drives, so the result must not claim they are
+// stopped: final_state "unknown (bus off)", drives_state_known false; the master's own view is
+// kept apart. The simulated drives show why: they still hold their last set-point, enabled.
 TEST(Executor, BusOffStops) {
   ArmExecutorParameters p = parameters(2, "bus_off");
   p.sim.faults.bus_off_time = 0.5;
@@ -304,7 +383,26 @@ TEST(Executor, BusOffStops) {
   print(r);
   EXPECT_EQ(r.reason, StopReason::BusError);
   EXPECT_NE(r.message.find("bus-off"), std::string::npos);
+  EXPECT_NE(r.message.find("unknown"), std::string::npos) << r.message;
+  EXPECT_EQ(r.final_state, "unknown (bus off)");
+  EXPECT_FALSE(r.drives_state_known);
+  EXPECT_EQ(r.master_state, "stopped");  // what the master commanded, not what happened
+  ASSERT_EQ(r.sim_drive_states.size(), 2u);
+  for (const std::string& state : r.sim_drive_states) EXPECT_EQ(state, "Operation enabled");
+  EXPECT_NEAR(r.stop_time, 0.5, 1.5e-3);
   expect_complete_log(r);
+  std::ifstream in(r.log_csv);
+  const std::string text((std::istreambuf_iterator<char>(in)), std::istreambuf_iterator<char>());
+  EXPECT_NE(text.find("# final_state: unknown (bus off)"), std::string::npos);
+  EXPECT_NE(text.find("# master_state: stopped"), std::string::npos);
+
+  // Without a bus fault the drives are known: the same run ends "stopped", drives disabled.
+  ArmExecutorParameters ok = parameters(2, "bus_ok");
+  const ArmExecutorResult fine = ArmExecutor(ok).run(smooth_plan(2, 0.3, 0.1));
+  EXPECT_EQ(fine.reason, StopReason::Finished) << fine.message;
+  EXPECT_TRUE(fine.drives_state_known);
+  EXPECT_EQ(fine.final_state, "stopped");
+  for (const std::string& state : fine.sim_drive_states) EXPECT_EQ(state, "Switch on disabled");
 }
 
 TEST(Executor, MalformedFramesAreIgnored) {
@@ -317,62 +415,153 @@ TEST(Executor, MalformedFramesAreIgnored) {
   expect_complete_log(r);
 }
 
-TEST(Executor, EmulatedCollisionStopsOnFollowingError) {
+// A push the joint's motor cannot hold (80 N m against its 0.05 N m/A x 10 A x 100 = 50 N m):
+// a real external torque on the simulated drive drives the joint off its path; without an
+// inertial model (no observer) the following-error monitor stops it.
+TEST(Executor, OverpoweringExternalTorqueStopsOnFollowingError) {
   ArmExecutorParameters p = parameters(2, "collision");
   p.sim.faults.collision_joint = 0;
   p.sim.faults.collision_time = 0.5;
-  p.sim.faults.collision_rate = 1.0;
+  p.sim.faults.collision_torque = -80.0;
   const ArmExecutorResult r = ArmExecutor(p).run(smooth_plan(2, 1.0, 0.4));
   print(r);
+  EXPECT_FALSE(r.observer_enabled);
   EXPECT_EQ(r.reason, StopReason::FollowingError) << r.message;
+  EXPECT_EQ(r.stop_joint, 0);
+  EXPECT_LT(r.stop_value, 0.0);  // pushed back, behind the set-point
+  EXPECT_GT(r.stop_time, 0.5);
   expect_complete_log(r);
 }
 
-// medarm's left arm with its inertials: the observer runs; a free-motion plan gives no alarm,
-// the emulated collision is caught by the observer before the following error grows to 1 rad.
-TEST(Executor, ObserverDetectsEmulatedCollisionOnMedarm) {
-  const Robot robot = load_robot("medarm");
-  const Chain chain = robot.resolve_chain("left_arm");
-  const int n = chain.dof();
-  ArmExecutorParameters p = parameters(0, "observer");
-  for (int i = 0; i < n; ++i) {
-    p.limits.joint_names.push_back(chain.joint_names()[i]);
-    p.limits.lower.push_back(chain.lower_limits()[i]);
-    p.limits.upper.push_back(chain.upper_limits()[i]);
-    p.limits.velocity.push_back(chain.velocity_limits()[i]);
-    p.limits.acceleration.push_back(10.0);
-  }
-  p.observer_model =
-      std::make_shared<RigidBodyModel>(*robot.model, chain.base_frame(), chain.tip_frame());
-  p.following_error_limit = 1.0;
-  RawPlan plan = smooth_plan(n, 1.0, 0.3);
-  plan.joint_names = p.limits.joint_names;
-  const ArmExecutorResult free_motion = ArmExecutor(p).run(plan);
-  print(free_motion);
-  EXPECT_TRUE(free_motion.observer_enabled);
-  EXPECT_EQ(free_motion.reason, StopReason::Finished) << free_motion.message;
+// medarm's left arm (8 joints, torso included) carried by the simulated drives (gravity,
+// coupling), the observer on the MEASURED joint torque. Thresholds calibrated on one free-motion
+// run; another free-motion plan raises no alarm; a real external torque stepping onto a joint
+// at t = 0.6 s (15 N m on left_joint3, -5 N m on left_joint6) is detected within the
+// first-order observer's expected delay, on that joint, and the log says why.
+TEST(Executor, MeasuredTorqueObserverDetectsARealExternalTorqueOnMedarm) {
+  ArmExecutorParameters p = medarm_parameters("observer_calibration");
+  const int n = static_cast<int>(p.limits.joint_names.size());
+  const double dt = p.sample_period;
+  p.observer_threshold = {1e6};  // calibration: never trigger
+  const ArmExecutorResult calibration = ArmExecutor(p).run(medarm_plan(p, 1.0, 0.3));
+  print(calibration);
+  ASSERT_EQ(calibration.reason, StopReason::Finished) << calibration.message;
+  EXPECT_TRUE(calibration.observer_enabled);
+  EXPECT_EQ(calibration.observer_torque, "measured");
+  const Calibration cal = calibrate(read_log(calibration.log_csv), p.limits.joint_names, 5.0, 0.5);
+  for (int j = 0; j < n; ++j)
+    std::printf("  %s: offset %.3f N m, threshold %.3f N m\n", p.limits.joint_names[j].c_str(),
+                cal.offset[j], cal.threshold[j]);
 
-  p.sim.faults.collision_joint = 2;
-  p.sim.faults.collision_time = 0.6;
-  p.sim.faults.collision_rate = 0.5;
-  p.log_dir += "_collision";
-  const ArmExecutorResult hit = ArmExecutor(p).run(plan);
-  print(hit);
-  EXPECT_EQ(hit.reason, StopReason::Collision) << hit.message;
-  // The momentum error couples through D(q): the first joint over its threshold (often the
-  // torso, which carries the arm) is named, not necessarily the pushed one.
-  EXPECT_NE(hit.message.find("collision observer"), std::string::npos) << hit.message;
-  // Detected after the push starts (t = 0.6 s simulated) and within the observer's delay.
-  const Log log = read_log(hit.log_csv);
-  double t_stop = -1;
-  for (const auto& row : log.cells)
-    if (row[1] == "ramp" || row[1] == "quick-stop") {
-      t_stop = std::stod(row[0]);
-      break;
+  // No false alarm on another collision-free plan (slower, larger), with those thresholds.
+  p.observer_threshold = cal.threshold;
+  p.log_dir += "_free";
+  const ArmExecutorResult free_motion = ArmExecutor(p).run(medarm_plan(p, 1.5, 0.4));
+  print(free_motion);
+  EXPECT_EQ(free_motion.reason, StopReason::Finished) << free_motion.message;
+  EXPECT_LT(free_motion.max_observer_ratio, 1.0);
+  std::printf("  free motion: max |r| / threshold %.3f\n", free_motion.max_observer_ratio);
+
+  // left_joint3 pushed forward by 15 N m, left_joint6 (the light wrist) back by 5 N m.
+  const std::string base_dir = p.log_dir;
+  const std::vector<std::pair<int, double>> pushes = {{3, 15.0}, {6, -5.0}};
+  for (const auto& [pushed, torque] : pushes) {
+    SCOPED_TRACE(p.limits.joint_names[pushed]);
+    const double onset = 0.6;
+    p.sim.faults.collision_joint = pushed;
+    p.sim.faults.collision_time = onset;
+    p.sim.faults.collision_torque = torque;
+    p.log_dir = base_dir + "_collision_" + std::to_string(pushed);
+    const ArmExecutorResult hit = ArmExecutor(p).run(medarm_plan(p, 1.0, 0.3));
+    print(hit);
+    ASSERT_EQ(hit.reason, StopReason::Collision) << hit.message;
+    EXPECT_EQ(hit.stop_joint, pushed) << hit.message;
+    EXPECT_NE(hit.message.find(p.limits.joint_names[pushed]), std::string::npos) << hit.message;
+    EXPECT_NE(hit.message.find("measured torque"), std::string::npos) << hit.message;
+    EXPECT_GT(hit.stop_value * torque, 0.0);  // r estimates the external torque, sign included
+    // Expected delay: the first-order step response torque (1 - exp(-K t)) reaching the
+    // threshold plus the residual's calibrated offset (worst sign), plus the feedback latency (the
+    // TPDO of a SYNC reaches the host one cycle later, the torque is the mean over the cycle
+    // before the SYNC): 2 cycles.
+    double crossing = 0.0;
+    while (std::abs(torque) * momentum_observer_step_response(MomentumObserverKind::FirstOrder,
+                                                              p.observer_gain, 0, 0, crossing) <
+           cal.threshold[pushed] + cal.offset[pushed])
+      crossing += 1e-4;
+    const double expected = crossing + 2 * dt;
+    // ... and no earlier than the step response can reach the threshold with the offset
+    // helping (best sign, no latency): the stop is caused by the torque, not by noise.
+    double earliest = 0.0;
+    while (std::abs(torque) * momentum_observer_step_response(MomentumObserverKind::FirstOrder,
+                                                              p.observer_gain, 0, 0, earliest) <
+           cal.threshold[pushed] - cal.offset[pushed])
+      earliest += 1e-4;
+    const double delay = hit.stop_time - onset;
+    std::printf(
+        "  detection delay %.1f ms (expected %.1f..%.1f ms: step crossing %.1f ms + 2 "
+        "cycles), threshold %.2f N m, torque %.1f N m\n",
+        1e3 * delay, 1e3 * earliest, 1e3 * (expected + dt), 1e3 * crossing, cal.threshold[pushed],
+        torque);
+    EXPECT_GE(delay, earliest - 1e-4);
+    EXPECT_LE(delay, expected + dt + 1e-9);  // one cycle of slack for the sampling grid
+    expect_complete_log(hit);
+    std::ifstream in(hit.log_csv);
+    const std::string text((std::istreambuf_iterator<char>(in)), std::istreambuf_iterator<char>());
+    EXPECT_NE(text.find("# collision: joint " + p.limits.joint_names[pushed]), std::string::npos);
+    EXPECT_NE(text.find("# observer_torque: measured"), std::string::npos);
+    // The log's first stop row is the cycle the observer triggered.
+    const Log log = read_log(hit.log_csv);
+    double t_stop = -1;
+    for (const auto& row : log.cells)
+      if (row[1] == "ramp" || row[1] == "quick-stop") {
+        t_stop = std::stod(row[0]);
+        break;
+      }
+    EXPECT_NEAR(t_stop, hit.stop_time, 1e-9);
+    // The push is real on the drive: its loop answers with motor torque against it, which the
+    // log's measured joint torque of that joint shows (before the onset vs at the stop).
+    const auto column =
+        std::find(log.header.begin(), log.header.end(), "torque_" + p.limits.joint_names[pushed]) -
+        log.header.begin();
+    double before = std::nan(""), at_stop = std::nan("");
+    for (const auto& row : log.cells) {
+      const double t = std::stod(row[0]);
+      if (t <= onset - dt + 1e-9) before = std::stod(row[column]);
+      if (std::abs(t - hit.stop_time) < 1e-9) at_stop = std::stod(row[column]);
     }
-  EXPECT_GE(t_stop, 0.6);
-  EXPECT_LE(t_stop, 0.65);
-  expect_complete_log(hit);
+    std::printf("  measured torque on %s: %.2f N m before, %.2f N m at the stop\n",
+                p.limits.joint_names[pushed].c_str(), before, at_stop);
+    EXPECT_LT((at_stop - before) / torque, -0.3);  // against the push
+  }
+}
+
+// Without torque feedback mapped (4-byte TPDO2) the observer falls back to the model torque of
+// the commanded acceleration and says so; free motion raises no alarm with the default
+// threshold.
+TEST(Executor, ObserverFallsBackToModelTorqueWithoutTorqueFeedback) {
+  ArmExecutorParameters p = medarm_parameters("observer_model");
+  p.torque_feedback = false;
+  const ArmExecutorResult r = ArmExecutor(p).run(medarm_plan(p, 1.0, 0.3));
+  print(r);
+  EXPECT_EQ(r.reason, StopReason::Finished) << r.message;
+  EXPECT_EQ(r.observer_torque, "model");
+  EXPECT_NE(r.observer_note.find("no torque feedback"), std::string::npos) << r.observer_note;
+  EXPECT_LT(r.max_observer_ratio, 1.0);
+  expect_complete_log(r);
+  // The limitation of the fallback, documented: the model torque sees only what disturbs the
+  // motion, so a 15 N m push that the stiff drive holds (the measured-torque test above stops
+  // on it in 7 ms) leaves a residual of a few % of the threshold and the plan runs to its end.
+  p.sim.faults.collision_joint = 3;
+  p.sim.faults.collision_time = 0.6;
+  p.sim.faults.collision_torque = 15.0;
+  p.log_dir += "_collision";
+  const ArmExecutorResult pushed = ArmExecutor(p).run(medarm_plan(p, 1.0, 0.3));
+  print(pushed);
+  std::printf("  model torque, 15 N m push: max |r| / threshold %.3f\n", pushed.max_observer_ratio);
+  EXPECT_EQ(pushed.reason, StopReason::Finished) << pushed.message;
+  EXPECT_LT(pushed.max_observer_ratio, 0.2);
+  EXPECT_EQ(pushed.final_state, "stopped");
+  expect_complete_log(pushed);
 }
 
 TEST(Executor, OperatorStopRampsWithinDeceleration) {

@@ -495,6 +495,139 @@ TEST(SimulatedCia402Drive, MalformedFramesAreCountedAndIgnored) {
   EXPECT_EQ(bench.drive.power_state(), PowerState::OperationEnabled);
 }
 
+// The torque-feedback objects: rated current / torque, gear ratio, torque / current actual, and
+// the 3-entry TPDO2 mapping next to the 1-entry power-on default.
+TEST(SimulatedCia402Drive, TorqueFeedbackObjectsAndTpdo2Mapping) {
+  DriveBench bench;
+  EXPECT_EQ(bench.read(cia402::kMotorRatedCurrent).value, 5000u);  // mA
+  EXPECT_EQ(bench.read(cia402::kMotorRatedTorque).value, 250u);    // mN m = 0.05 N m/A x 5 A
+  EXPECT_EQ(bench.read(cia402::kGearRatio, 0).value, 2u);
+  EXPECT_EQ(bench.read(cia402::kGearRatio, 1).value, 100u);
+  EXPECT_EQ(bench.read(cia402::kGearRatio, 2).value, 1u);
+  EXPECT_EQ(bench.read(cia402::kTorqueActual).size, 2);
+  namespace abort = canopen::sdo_abort;
+  expect_abort(bench.write(cia402::kMotorRatedTorque, 0, 1, 4), abort::kReadOnly,
+               "attempt to write a read only object");
+  expect_abort(bench.read(cia402::kGearRatio, 3), abort::kSubindexDoesNotExist,
+               "sub-index does not exist");
+  EXPECT_EQ(bench.write(cia402::kTpdo2Mapping, 0, 0, 1).kind, SdoResponse::Kind::DownloadAck);
+  EXPECT_EQ(bench.write(cia402::kTpdo2Mapping, 2, 0x60780010, 4).kind,
+            SdoResponse::Kind::DownloadAck);
+  expect_abort(bench.write(cia402::kTpdo2Mapping, 3, 0x60780010, 4), abort::kCannotBeMapped,
+               "object cannot be mapped to the PDO");
+  expect_abort(bench.write(cia402::kTpdo2Mapping, 0, 2, 1), abort::kMappingTooLong,
+               "the number and length of the objects to be mapped would exceed PDO length");
+  EXPECT_EQ(bench.write(cia402::kTpdo2Mapping, 0, 3, 1).kind, SdoResponse::Kind::DownloadAck);
+  EXPECT_EQ(bench.read(cia402::kTpdo2Mapping, 3).value, 0x60770010u);
+  enable_csp(bench);
+  bench.drive.on_frame(canopen::encode_sync());
+  bench.step();
+  bool found = false;
+  for (const Frame& frame : bench.sink.frames) {
+    cia402::Tpdo2 pdo;
+    if (cia402::decode_tpdo2(frame, 1, pdo) != canopen::DecodeResult::Ok) continue;
+    found = true;
+    EXPECT_EQ(frame.size, 8);
+    EXPECT_TRUE(pdo.has_torque);
+  }
+  EXPECT_TRUE(found);
+}
+
+struct TorqueRun {
+  std::vector<double> t, error, current, torque_actual, position;
+};
+
+// Holds position 0 in CSP while an external torque steps in at 0.1 s; the 3-entry TPDO2.
+TorqueRun hold_against_external_torque(double torque, bool brake_disabled_run = false) {
+  SimulatedCia402DriveConfig config = drive_config();
+  config.holding_brake = brake_disabled_run;
+  DriveBench bench(config);
+  bench.write(cia402::kTpdo2Mapping, 0, 0, 1);
+  for (std::uint8_t sub = 1; sub <= 3; ++sub)
+    bench.write(cia402::kTpdo2Mapping, sub, cia402::kTpdo2Entries[sub - 1], 4);
+  bench.write(cia402::kTpdo2Mapping, 0, 3, 1);
+  if (brake_disabled_run)  // operational (TPDOs on SYNC) but never enabled: the brake holds
+    bench.drive.on_frame(canopen::encode_nmt(canopen::NmtCommand::Start, bench.node_id));
+  else
+    enable_csp(bench);
+  bench.drive.apply_external_torque(0.1 + bench.cycles * bench.dt, torque);
+  const double start = bench.cycles * bench.dt;
+  TorqueRun run;
+  const double rated_current = 5.0, rated_torque = 0.25;
+  for (int k = 0; k < 400; ++k) {
+    bench.drive.on_frame(cia402::encode_rpdo1(1, {0x0F, 0}));
+    bench.drive.on_frame(canopen::encode_sync());
+    bench.step();
+    for (const Frame& frame : bench.sink.frames) {
+      cia402::Tpdo2 pdo;
+      if (cia402::decode_tpdo2(frame, 1, pdo) != canopen::DecodeResult::Ok) continue;
+      run.t.push_back(bench.cycles * bench.dt - start);
+      run.error.push_back(-bench.drive.position());
+      run.position.push_back(bench.drive.position());
+      run.current.push_back(1e-3 * pdo.current_actual * rated_current);
+      run.torque_actual.push_back(1e-3 * pdo.torque_actual * rated_torque);
+    }
+  }
+  return run;
+}
+
+// A real external torque on the joint: the drive's loop reacts as a real one does — the
+// following error grows, then the integrator takes over; the current rises until the motor
+// torque k_t i G balances the external torque (+ friction); TPDO2 reports it.
+TEST(SimulatedCia402Drive, ExternalTorqueMovesTheLoopAndShowsInTheTorqueActual) {
+  const TorqueRun quiet = hold_against_external_torque(0.0);
+  const TorqueRun push = hold_against_external_torque(20.0);  // N m at the joint
+  ASSERT_EQ(push.t.size(), 400u);
+  double max_quiet_error = 0.0, max_push_error = 0.0;
+  for (std::size_t k = 0; k < quiet.t.size(); ++k)
+    max_quiet_error = std::max(max_quiet_error, std::abs(quiet.error[k]));
+  for (std::size_t k = 0; k < push.t.size(); ++k)
+    max_push_error = std::max(max_push_error, std::abs(push.error[k]));
+  EXPECT_LT(max_quiet_error, 1e-5);
+  EXPECT_GT(max_push_error, 20 * max_quiet_error + 1e-5);
+  // Pushed towards +: the joint yields in +, then the loop pulls back.
+  EXPECT_GT(*std::max_element(push.position.begin(), push.position.end()), 1e-5);
+  EXPECT_LT(std::abs(push.error.back()), 0.2 * max_push_error);
+  // Before the push nothing; at the end -20 N m / (k_t G) = -4 A holds it (friction at rest
+  // aside: tanh(0) = 0).
+  EXPECT_NEAR(push.current[50], 0.0, 0.01);
+  EXPECT_NEAR(push.current.back(), -20.0 / (0.05 * 100.0), 0.05);
+  EXPECT_NEAR(push.torque_actual.back() * 100.0, -20.0, 0.1);  // motor torque x G
+  // The torque steps in at 0.1 s: no current before, a current within a few cycles after.
+  for (std::size_t k = 0; k < push.t.size(); ++k) {
+    if (push.t[k] < 0.099) {
+      EXPECT_NEAR(push.current[k], 0.0, 0.01) << push.t[k];
+    }
+    if (push.t[k] > 0.106 && push.t[k] < 0.2) {
+      EXPECT_LT(push.current[k], -1.0) << push.t[k];
+    }
+  }
+  // External torque schedule: sums, windows, and refuses nonsense.
+  SimulatedCia402Drive drive(drive_config());
+  drive.apply_external_torque(1.0, 2.0, 2.0);
+  drive.apply_external_torque(1.5, -0.5);
+  drive.set_external_torque_input(0.25);
+  EXPECT_DOUBLE_EQ(drive.external_torque(0.5), 0.25);
+  EXPECT_DOUBLE_EQ(drive.external_torque(1.2), 2.25);
+  EXPECT_DOUBLE_EQ(drive.external_torque(1.7), 1.75);
+  EXPECT_DOUBLE_EQ(drive.external_torque(2.5), -0.25);
+  EXPECT_THROW(drive.apply_external_torque(1.0, std::nan(""), 2.0), Error);
+  EXPECT_THROW(drive.apply_external_torque(2.0, 1.0, 1.0), Error);
+}
+
+// With a holding brake a disabled joint does not move under an external torque; without one
+// it is pushed away.
+TEST(SimulatedCia402Drive, HoldingBrakeHoldsADisabledJoint) {
+  const TorqueRun braked = hold_against_external_torque(5.0, true);
+  ASSERT_FALSE(braked.position.empty());
+  for (double q : braked.position) EXPECT_EQ(q, 0.0);
+  SimulatedCia402Drive free_drive(drive_config());
+  free_drive.set_external_torque_input(5.0);
+  CollectingSink sink;
+  for (int k = 0; k < 100; ++k) free_drive.step(k * 1e-3, 1e-3, sink);
+  EXPECT_GT(free_drive.position(), 0.01);
+}
+
 class SimulatedDrivesNoAllocation : public test::NoAllocationTest {};
 
 template <class Master>
