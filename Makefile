@@ -71,6 +71,7 @@ bench: build
 	else echo "bench: $(MBM_PROBLEMS) not found; skipping MotionBenchMaker"; fi
 	$(BUILD_DIR)/benches/bench_learned_fk
 	$(BUILD_DIR)/benches/bench_executor $(EXECUTOR_BENCH_SECONDS)
+	$(BUILD_DIR)/benches/bench_pcr_executor circle paced
 	$(TRAJCAL) calibrate arm --robot seed-arm --data examples/calibration/seed_arm_tracker.csv --out $(BUILD_DIR)/calibration/arm
 	$(TRAJCAL) calibrate tendons --robot pcr --logs examples/pcr_logs --model rod --out $(BUILD_DIR)/calibration/tendons
 

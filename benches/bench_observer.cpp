@@ -33,6 +33,7 @@
 #include "solvers/momentum_observer.hpp"
 #include "solvers/observer_simulation.hpp"
 #include "tests/support/kdl_from_urdf.hpp"
+#include "tests/support/kdl_observer_replay.hpp"
 #include "tests/support/test_support.hpp"
 
 namespace {
@@ -237,54 +238,21 @@ void seven_dof_speed() {
 
 void kdl_agreement() {
   const RigidBodyModel& arm = *g->arm;
-  const int n = arm.dof();
-  ObserverSimulationParameters p;
-  p.duration = 1.0;
-  p.reference.kind = ReferenceKind::Sinusoid;
-  p.reference.start = (Eigen::VectorXd(7) << 0.2, 0.6, 0.0, 1.2, 0.0, 0.5, 0.0).finished();
-  SinusoidTerm term;
-  term.amplitude = Eigen::VectorXd::Constant(7, 0.2);
-  term.frequency = (Eigen::VectorXd(7) << 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 1.0).finished();
-  term.phase = Eigen::VectorXd::Constant(7, 0.3);
-  p.reference.terms.push_back(term);
-  p.controller.kind = ControllerKind::ComputedTorque;
-  p.controller.kp = Eigen::VectorXd::Constant(1, 400.0);
-  p.controller.kd = Eigen::VectorXd::Constant(1, 40.0);
-  p.sensors.velocity = VelocityMeasurement::Exact;
-  p.continuous_observers = false;
-  MomentumObserverParameters first =
-      default_momentum_observer_parameters(MomentumObserverKind::FirstOrder);
-  first.friction_compensation = false;
-  p.observers.push_back(first);
-  const double A = 5.0;
-  p.torque_events.push_back({3, 0.3, std::numeric_limits<double>::infinity(), A});
-  const ObserverSimulationResult r = simulate_observers(arm, arm, p);
+  const test::KdlComparisonScenario scenario = test::kdl_comparison_scenario();
+  const double A = scenario.step;
+  const ObserverSimulationResult r = simulate_observers(arm, arm, scenario.parameters);
   if (!r.ok) return;
-  const Eigen::Vector3d gv = arm.gravity();
-  KDL::ChainExternalWrenchEstimator kdl(g->kdl, KDL::Vector(gv.x(), gv.y(), gv.z()), 1000.0,
-                                        first.gain_k[0], 0.0);
-  KDL::JntArray q(n), qd(n), tau(n), r_kdl(n);
-  KDL::Wrench wrench;
-  q.data = r.q_measured.col(0);
-  qd.data = r.qd_measured.col(0);
-  tau.data = r.tau.col(0);
-  kdl.setInitialMomentum(q, qd);
-  kdl.JntToExtWrench(q, qd, tau, wrench);  // sets its previous D (see the test)
-  kdl.setInitialMomentum(q, qd);
-  double worst = 0, settled = 0, kdl_ss = 0, ours_ss = 0;
+  const Eigen::MatrixXd r_kdl =
+      test::kdl_external_torque_replay(g->kdl, arm.gravity(), scenario.observer_gain, r);
+  double worst = 0, settled = 0;
   for (long k = 1; k < r.t.size(); ++k) {
-    q.data = r.q_measured.col(k);
-    qd.data = r.qd_measured.col(k);
-    tau.data = r.tau.col(k - 1);
-    kdl.JntToExtWrench(q, qd, tau, wrench);
-    kdl.getEstimatedJntTorque(r_kdl);
-    const double d = (r.r_discrete[0].col(k) - r_kdl.data).cwiseAbs().maxCoeff();
+    const double d = (r.r_discrete[0].col(k) - r_kdl.col(k)).cwiseAbs().maxCoeff();
     worst = std::max(worst, d);
     if (r.t[k] > 0.5) settled = std::max(settled, d);
-    kdl_ss = r_kdl.data[3];
-    ours_ss = r.r_discrete[0](3, k);
   }
-  const double bound = A * first.gain_k[0] * 1e-3 / (2 * std::exp(1.0)) + 0.03;
+  const long last = r.t.size() - 1;
+  const double kdl_ss = r_kdl(3, last), ours_ss = r.r_discrete[0](3, last);
+  const double bound = A * scenario.observer_gain * 1e-3 / (2 * std::exp(1.0)) + 0.03;
   std::printf(
       "\nKDL ChainExternalWrenchEstimator vs our first-order observer (K = 50/s, 7 DOF, "
       "5 N m step on joint 4, same simulated data): max |difference| %.4f N m (bound "

@@ -16,6 +16,7 @@
 #include "solvers/momentum_observer.hpp"
 #include "solvers/observer_simulation.hpp"
 #include "tests/support/kdl_from_urdf.hpp"
+#include "tests/support/kdl_observer_replay.hpp"
 #include "tests/support/test_support.hpp"
 
 namespace trajcal::test {
@@ -359,65 +360,29 @@ TEST(ObserverSimulation, RejectsInconsistentParameters) {
 // the step once settled.
 TEST(ObserverSimulation, FirstOrderObserverAgreesWithKdlExternalWrenchEstimator) {
   const RigidBodyModel arm = medarm_left();
-  const int n = arm.dof();
-  ASSERT_EQ(n, 7);
-  ObserverSimulationParameters p;
-  p.duration = 1.0;
-  p.reference.kind = ReferenceKind::Sinusoid;
-  p.reference.start = (Eigen::VectorXd(7) << 0.2, 0.6, 0.0, 1.2, 0.0, 0.5, 0.0).finished();
-  SinusoidTerm term;
-  term.amplitude = Eigen::VectorXd::Constant(7, 0.2);
-  term.frequency = (Eigen::VectorXd(7) << 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 1.0).finished();
-  term.phase = Eigen::VectorXd::Constant(7, 0.3);
-  p.reference.terms.push_back(term);
-  p.controller.kind = ControllerKind::ComputedTorque;
-  p.controller.kp = Eigen::VectorXd::Constant(1, 400.0);
-  p.controller.kd = Eigen::VectorXd::Constant(1, 40.0);
-  p.sensors.velocity = VelocityMeasurement::Exact;
-  p.rel_tol = 1e-8;
-  p.abs_tol = 1e-10;
-  p.continuous_observers = false;
-  MomentumObserverParameters first =
-      default_momentum_observer_parameters(MomentumObserverKind::FirstOrder);
-  first.friction_compensation = false;
-  p.observers.push_back(first);
-  const double A = 5.0, t_step = 0.3;  // on a sample: both see the same first sample of it
-  p.torque_events.push_back({3, t_step, std::numeric_limits<double>::infinity(), A});
-  const ObserverSimulationResult r = simulate_observers(arm, arm, p);
+  ASSERT_EQ(arm.dof(), 7);
+  KdlComparisonScenario scenario = kdl_comparison_scenario();
+  scenario.parameters.rel_tol = 1e-8;
+  scenario.parameters.abs_tol = 1e-10;
+  const double A = scenario.step;
+  const ObserverSimulationResult r = simulate_observers(arm, arm, scenario.parameters);
   ASSERT_TRUE(r.ok) << r.message;
 
   const KDL::Chain chain =
       kdl_dynamic_chain(examples_file("robots/medarm/medarm.urdf"), "left_mount", "left_tool");
   ASSERT_EQ(kdl_joint_names(chain), arm.chain().joint_names());
-  const Eigen::Vector3d g = arm.gravity();
-  KDL::ChainExternalWrenchEstimator kdl(chain, KDL::Vector(g.x(), g.y(), g.z()), 1000.0,
-                                        first.gain_k[0], 0.0);
-  KDL::JntArray q(n), qd(n), tau(n), r_kdl(n);
-  q.data = r.q_measured.col(0);
-  qd.data = r.qd_measured.col(0);
-  // KDL's D' is a backward difference against the previous call's D, zero before the first
-  // call: one call at the start state sets it, a second setInitialMomentum then clears the
-  // integral that call accumulated.
-  KDL::Wrench wrench;
-  tau.data = r.tau.col(0);
-  ASSERT_EQ(kdl.setInitialMomentum(q, qd), 0);
-  ASSERT_EQ(kdl.JntToExtWrench(q, qd, tau, wrench), 0);
-  ASSERT_EQ(kdl.setInitialMomentum(q, qd), 0);
-  const double bound = A * first.gain_k[0] * 1e-3 / (2 * std::exp(1.0)) + 0.03;
+  const Eigen::MatrixXd r_kdl =
+      kdl_external_torque_replay(chain, arm.gravity(), scenario.observer_gain, r);
+  const double bound = A * scenario.observer_gain * 1e-3 / (2 * std::exp(1.0)) + 0.03;
   double worst = 0, worst_settled = 0;
   long worst_k = 0;
   for (long k = 1; k < r.t.size(); ++k) {
-    q.data = r.q_measured.col(k);
-    qd.data = r.qd_measured.col(k);
-    tau.data = r.tau.col(k - 1);  // KDL's Euler step wants the torque applied over the sample
-    ASSERT_EQ(kdl.JntToExtWrench(q, qd, tau, wrench), 0);
-    kdl.getEstimatedJntTorque(r_kdl);
-    const double d = (r.r_discrete[0].col(k) - r_kdl.data).cwiseAbs().maxCoeff();
+    const double d = (r.r_discrete[0].col(k) - r_kdl.col(k)).cwiseAbs().maxCoeff();
     if (d > worst) worst_k = k;
     worst = std::max(worst, d);
-    if (r.t[k] > t_step + 0.2) {
+    if (r.t[k] > scenario.step_time + 0.2) {
       worst_settled = std::max(worst_settled, d);
-      ASSERT_NEAR(r_kdl.data[3], A, 0.01 * A) << "t = " << r.t[k];
+      ASSERT_NEAR(r_kdl(3, k), A, 0.01 * A) << "t = " << r.t[k];
       ASSERT_NEAR(r.r_discrete[0](3, k), A, 0.01 * A) << "t = " << r.t[k];
     }
   }
