@@ -91,9 +91,10 @@ double point_box_distance(const Eigen::Vector3d& local, const Eigen::Vector3d& h
 }
 
 double point_cylinder_distance(const Eigen::Vector3d& local, double radius, double half_length) {
-  const double dr = std::hypot(local.x(), local.y()) - radius;
+  const double dr = std::sqrt(local.x() * local.x() + local.y() * local.y()) - radius;
   const double dz = std::abs(local.z()) - half_length;
-  const double outside = std::hypot(std::max(dr, 0.0), std::max(dz, 0.0));
+  const double ox = std::max(dr, 0.0), oz = std::max(dz, 0.0);
+  const double outside = std::sqrt(ox * ox + oz * oz);
   return outside + std::min(std::max(dr, dz), 0.0);
 }
 
@@ -778,19 +779,24 @@ void CollisionChecker::colliding_link_pairs(const Eigen::Ref<const Eigen::Vector
 
 void CollisionChecker::body_distances(const Eigen::Ref<const Eigen::VectorXd>& q,
                                       double exact_below, std::vector<double>& world_d,
-                                      std::vector<double>& pair_d) {
+                                      std::vector<double>& pair_d,
+                                      const std::vector<char>* world_needed,
+                                      const std::vector<char>* pairs_needed) {
   ++counters_.states;
-  update(q);
+  begin_state(q);
   const CollisionModel& cm = *model_;
   const auto& bodies = cm.bodies();
   const auto& clusters = cm.clusters();
   const auto& world = cm.world_shapes();
   const auto& shapes = cm.robot_shapes();
   constexpr double inf = std::numeric_limits<double>::infinity();
-  world_d.assign(bodies.size(), inf);
-  pair_d.assign(cm.body_pairs().size(), inf);
+  world_d.resize(bodies.size(), inf);
+  pair_d.resize(cm.body_pairs().size(), inf);
   for (size_t b = 1; b < bodies.size(); ++b) {
+    if (world_needed && !(*world_needed)[b]) continue;
+    world_d[b] = inf;
     if (bodies[b].bound_radius < 0.0) continue;
+    pose_body(static_cast<int>(b));
     double& best = world_d[b];
     for (size_t w = 0; w < world.size(); ++w) {
       const Eigen::Vector3d& lo = world[w].aabb_min;
@@ -816,8 +822,12 @@ void CollisionChecker::body_distances(const Eigen::Ref<const Eigen::VectorXd>& q
   const auto& pairs = cm.self_pairs();
   const auto& cluster_pairs = cm.cluster_pairs();
   for (size_t k = 0; k < cm.body_pairs().size(); ++k) {
+    if (pairs_needed && !(*pairs_needed)[k]) continue;
     const auto& bp = cm.body_pairs()[k];
+    pose_body(bp.a);
+    pose_body(bp.b);
     double& best = pair_d[k];
+    best = inf;
     const double lb = (body_center_[bp.a] - body_center_[bp.b]).norm() - bodies[bp.a].bound_radius -
                       bodies[bp.b].bound_radius;
     if (lb >= exact_below) {

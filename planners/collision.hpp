@@ -195,8 +195,12 @@ class CollisionChecker {
   // Distances per body to the world (size bodies(); +inf when nothing to check) and per
   // body pair (size body_pairs()). Values are exact below `exact_below` (m) and otherwise
   // lower bounds from bounding spheres (cheap, and still safe for conservative advancement).
+  // With `world_needed` / `pairs_needed` (sizes as above), only the entries marked non-zero are
+  // computed (and only their bodies posed); the others are left as they are.
   void body_distances(const Eigen::Ref<const Eigen::VectorXd>& q, double exact_below,
-                      std::vector<double>& world, std::vector<double>& pairs);
+                      std::vector<double>& world, std::vector<double>& pairs,
+                      const std::vector<char>* world_needed = nullptr,
+                      const std::vector<char>* pairs_needed = nullptr);
   // Smallest distance over all checked pairs (m); <= 0 when in collision (then the value
   // is 0 or a penetration estimate). +inf when nothing is checked.
   double clearance(const Eigen::Ref<const Eigen::VectorXd>& q);

@@ -381,23 +381,42 @@ bool MotionPlanner::verify_segment(const Eigen::VectorXd& a, const Eigen::Vector
   if (cm.root_in_collision()) return false;
   Eigen::VectorXd& q = full_;
   constexpr double kExactBelow = 0.05;  // m: farther pairs use bounding-sphere lower bounds
+  // Each body (against the world) and each body pair keeps its own horizon: the distance found
+  // at t_i guarantees no contact (margin d_min / 2) up to t_i + (d - d_min/2) / speed, so only
+  // the items whose horizon is reached are measured again; the step goes to the nearest
+  // horizon. Same guarantee as advancing every item together, far fewer distance queries.
+  world_horizon_.assign(nb, -1.0);
+  pair_horizon_.assign(body_pairs.size(), -1.0);
+  world_needed_.assign(nb, 0);
+  pair_needed_.assign(body_pairs.size(), 0);
+  constexpr double inf = std::numeric_limits<double>::infinity();
   double t = 0.0;
   while (true) {
     for (int i = 0; i < group_.size(); ++i) q[group_.q_indices[i]] = a[i] + t * (b[i] - a[i]);
-    checker_.body_distances(q, kExactBelow, world_distance_, pair_distance_);
-    double step = std::numeric_limits<double>::infinity();
-    const auto limit = [&](double distance, double speed) {
+    const bool last = t >= 1.0;  // the end state: every item measured
+    for (size_t body = 1; body < nb; ++body)
+      world_needed_[body] = last || world_horizon_[body] <= t;
+    for (size_t k = 0; k < body_pairs.size(); ++k) pair_needed_[k] = last || pair_horizon_[k] <= t;
+    checker_.body_distances(q, kExactBelow, world_distance_, pair_distance_, &world_needed_,
+                            &pair_needed_);
+    const auto advance = [&](double distance, double speed, double& horizon) {
       if (min_clearance) *min_clearance = std::min(*min_clearance, distance);
       if (!(distance > min_distance)) return false;
-      if (speed > 0.0) step = std::min(step, (distance - 0.5 * min_distance) / speed);
+      horizon = speed > 0.0 ? t + (distance - 0.5 * min_distance) / speed : inf;
       return true;
     };
     for (size_t body = 1; body < nb; ++body)
-      if (!limit(world_distance_[body], body_rate[body])) return false;
+      if (world_needed_[body] &&
+          !advance(world_distance_[body], body_rate[body], world_horizon_[body]))
+        return false;
     for (size_t k = 0; k < body_pairs.size(); ++k)
-      if (!limit(pair_distance_[k], pair_rate[k])) return false;
-    if (t >= 1.0) return true;
-    t = std::min(1.0, t + step);
+      if (pair_needed_[k] && !advance(pair_distance_[k], pair_rate[k], pair_horizon_[k]))
+        return false;
+    if (last) return true;
+    double next = inf;
+    for (size_t body = 1; body < nb; ++body) next = std::min(next, world_horizon_[body]);
+    for (size_t k = 0; k < body_pairs.size(); ++k) next = std::min(next, pair_horizon_[k]);
+    t = std::min(1.0, next);
   }
 }
 

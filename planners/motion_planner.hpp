@@ -10,9 +10,11 @@
 // approach each other at most at D_ab, the same sum over the joints above one but not the
 // other (CollisionModel::body_rho). At t the exact distances (bounding-sphere lower bounds for
 // pairs farther than 5 cm) therefore guarantee no contact for a step of (d - d_min/2) / D for
-// every body and body pair; the check advances by the smallest such step until t = 1. A
-// segment passes when every distance stays above d_min (PlannerParams::verify_clearance), so
-// the whole continuous motion is collision-free with margin d_min / 2.
+// every body and body pair. Each item keeps that horizon and is measured again only when the
+// check reaches it; the check advances to the nearest horizon until t = 1, where every item is
+// measured. A segment passes when every distance stays above d_min
+// (PlannerParams::verify_clearance), so the whole continuous motion is collision-free with
+// margin d_min / 2.
 //
 // One MotionPlanner per thread (it owns a CollisionChecker and the OMPL setup).
 #include <Eigen/Core>
@@ -139,6 +141,8 @@ class MotionPlanner {
   long long motion_checks_ = 0;
   // verify_segment scratch (sized on first use, then reused)
   std::vector<double> world_distance_, pair_distance_, joint_change_, body_rate_, pair_rate_;
+  std::vector<double> world_horizon_, pair_horizon_;
+  std::vector<char> world_needed_, pair_needed_;
   Eigen::VectorXd delta_full_;
 };
 

@@ -2,6 +2,7 @@
 // the continuous verification, on medarm (bundled) and on MotionBenchMaker Baxter problems.
 #include <gtest/gtest.h>
 
+#include <algorithm>
 #include <cstdlib>
 #include <random>
 
@@ -232,6 +233,66 @@ TEST(MotionPlanner, ContinuousVerificationCatchesWhatCoarseChecksMiss) {
   double clearance = std::numeric_limits<double>::infinity();
   EXPECT_TRUE(free_planner.verify_segment(a, b, 1e-4, &clearance));
   EXPECT_GT(clearance, 1e-4);
+}
+
+// verify_segment (per-item horizons) against dense sampling on random short segments of
+// Baxter's arms in a MotionBenchMaker shelf: a segment it passes keeps more than d_min / 2 of
+// clearance at every one of 400 samples, and a segment whose samples collide never passes.
+TEST(MotionPlanner, VerificationAgreesWithDenseSamplingOnBaxterSegments) {
+  const auto urdf = test::shared_file("robots/baxter/baxter_spherized.urdf");
+  const auto srdf_path = test::shared_file("robots/baxter/baxter.srdf");
+  const auto archive = test::shared_file("benchmarks/mbm-baxter/problems.tar.bz2");
+  if (!urdf || !srdf_path || !archive)
+    GTEST_SKIP() << "needs ../shared Baxter files (" << test::shared_dir() << ")";
+  test::TempDir dir("trajcal-verify");
+  const std::string file = "problems/bookshelf_tall_both_arms_easy_baxter/scene0002.yaml";
+  ASSERT_EQ(
+      std::system(("tar -xjf '" + *archive + "' -C '" + dir.path().string() + "' " + file).c_str()),
+      0);
+  Robot robot = load_robot(*urdf);
+  const Srdf srdf = load_srdf_file(*srdf_path);
+  const Scene scene = load_moveit_scene_file((dir.path() / file).string());
+  auto cm = std::make_shared<CollisionModel>(robot.model, &srdf, scene);
+  std::vector<std::string> joints;
+  for (const std::string side : {"left", "right"})
+    for (const std::string j : {"_s0", "_s1", "_e0", "_e1", "_w0", "_w1", "_w2"})
+      joints.push_back(side + j);
+  MotionPlanner planner(cm, make_group(*robot.model, "both", joints),
+                        robot.model->neutral_configuration());
+  CollisionChecker dense(cm);
+  const PlanningGroup& g = planner.group();
+  std::mt19937_64 rng(3);
+  std::uniform_real_distribution<double> unit(0.0, 1.0);
+  const double d_min = 1e-3;
+  int passed = 0, refused = 0, colliding = 0;
+  for (int trial = 0; trial < 150; ++trial) {
+    Eigen::VectorXd a(g.size()), b(g.size());
+    for (int i = 0; i < g.size(); ++i) {
+      a[i] = g.lower[i] + unit(rng) * (g.upper[i] - g.lower[i]);
+      b[i] = std::clamp(a[i] + 0.6 * (unit(rng) - 0.5), g.lower[i], g.upper[i]);
+    }
+    if (!planner.valid(a)) continue;
+    double smallest = std::numeric_limits<double>::infinity();
+    Eigen::VectorXd full = robot.model->neutral_configuration();
+    for (int k = 0; k <= 400; ++k) {
+      g.insert(a + (b - a) * (k / 400.0), full);
+      smallest = std::min(smallest, dense.clearance(full));
+    }
+    const bool ok = planner.verify_segment(a, b, d_min);
+    if (ok) {
+      ++passed;
+      EXPECT_GT(smallest, 0.5 * d_min) << "trial " << trial;
+    } else {
+      ++refused;
+    }
+    if (smallest <= 0.0) {
+      ++colliding;
+      EXPECT_FALSE(ok) << "trial " << trial;
+    }
+  }
+  // Both outcomes occur, so the comparison means something.
+  EXPECT_GT(passed, 10);
+  EXPECT_GT(colliding, 5);
 }
 
 TEST(MotionPlanner, SolvesMotionBenchMakerBaxterProblems) {
