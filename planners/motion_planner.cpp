@@ -32,6 +32,7 @@
 #include <atomic>
 #include <chrono>
 #include <cmath>
+#include <cstdint>
 #include <functional>
 #include <limits>
 #include <map>
@@ -124,12 +125,45 @@ std::string canonical_planner_name(std::string name) {
 }
 
 // OMPL's sampler with our seed: reproducible sampling per job, whatever thread runs it.
+// Uniform samples (the planners' main use) come from a xoshiro256+ generator instead of OMPL's
+// mt19937 + generate_canonical, which cost ~3 % of the planning time on the Baxter problems.
 class SeededSampler final : public ob::RealVectorStateSampler {
  public:
   SeededSampler(const ob::StateSpace* space, std::uint_fast32_t seed)
       : ob::RealVectorStateSampler(space) {
     rng_.setLocalSeed(seed);
+    std::uint64_t x = seed;
+    for (auto& word : state_) {  // splitmix64, as the xoshiro authors recommend for seeding
+      x += 0x9E3779B97F4A7C15ull;
+      std::uint64_t z = x;
+      z = (z ^ (z >> 30)) * 0xBF58476D1CE4E5B9ull;
+      z = (z ^ (z >> 27)) * 0x94D049BB133111EBull;
+      word = z ^ (z >> 31);
+    }
+    const auto& bounds = space->as<ob::RealVectorStateSpace>()->getBounds();
+    low_ = bounds.low;
+    width_.resize(low_.size());
+    for (size_t i = 0; i < low_.size(); ++i) width_[i] = bounds.high[i] - bounds.low[i];
   }
+  void sampleUniform(ob::State* state) override {
+    double* v = state->as<ob::RealVectorStateSpace::StateType>()->values;
+    for (size_t i = 0; i < low_.size(); ++i) v[i] = low_[i] + width_[i] * unit();
+  }
+
+ private:
+  double unit() {  // [0, 1) from the top 53 bits of xoshiro256+
+    const std::uint64_t result = state_[0] + state_[3];
+    const std::uint64_t t = state_[1] << 17;
+    state_[2] ^= state_[0];
+    state_[3] ^= state_[1];
+    state_[1] ^= state_[2];
+    state_[0] ^= state_[3];
+    state_[2] ^= t;
+    state_[3] = (state_[3] << 45) | (state_[3] >> 19);
+    return static_cast<double>(result >> 11) * 0x1.0p-53;
+  }
+  std::uint64_t state_[4];
+  std::vector<double> low_, width_;
 };
 
 void silence_ompl() {
