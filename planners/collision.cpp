@@ -458,7 +458,6 @@ CollisionChecker::CollisionChecker(std::shared_ptr<const CollisionModel> model)
   cluster_center_.assign(model_->clusters().size(), Eigen::Vector3d::Zero());
   cluster_stamp_.assign(model_->clusters().size(), 0);
   body_stamp_.assign(nb, 0);
-  center_stamp_.assign(model_->clusters().size(), 0);
   // The root body (index 0) stays at the identity: its centres are set once.
   if (nb > 0 && model_->bodies()[0].bound_radius >= 0.0)
     body_center_[0] = model_->bodies()[0].bound_center;
@@ -502,17 +501,10 @@ void CollisionChecker::pose_body(int b) {
   }
   if (body.bound_radius >= 0.0)
     body_center_[b].noalias() = body_R_[b] * body.bound_center + body_p_[b];
+  const auto& clusters = model_->clusters();
+  for (int c : body.clusters)
+    cluster_center_[c].noalias() = body_R_[b] * clusters[c].center + body_p_[b];
   body_stamp_[b] = stamp_;
-}
-
-const Eigen::Vector3d& CollisionChecker::cluster_center(int c) {
-  if (center_stamp_[c] != stamp_) {
-    const CollisionModel::Cluster& cluster = model_->clusters()[c];
-    if (cluster.body != 0)  // the root's centres are set once
-      cluster_center_[c].noalias() = body_R_[cluster.body] * cluster.center + body_p_[cluster.body];
-    center_stamp_[c] = stamp_;
-  }
-  return cluster_center_[c];
 }
 
 void CollisionChecker::update(const Eigen::Ref<const Eigen::VectorXd>& q) {
@@ -665,7 +657,8 @@ bool CollisionChecker::check(double padding, Contact* contact) {
       const Eigen::Vector3d& hi = world[w].aabb_max;
       if (!sphere_aabb_overlap(body_center_[b], body.bound_radius + padding, lo, hi)) continue;
       for (int c : body.clusters) {
-        if (!sphere_aabb_overlap(cluster_center(c), clusters[c].radius + padding, lo, hi)) continue;
+        if (!sphere_aabb_overlap(cluster_center_[c], clusters[c].radius + padding, lo, hi))
+          continue;
         ensure(c);
         for (int s : clusters[c].shapes) {
           if (!shapes[s].world_mask[w]) continue;
@@ -692,7 +685,7 @@ bool CollisionChecker::check(double padding, Contact* contact) {
       continue;
     for (int c = bp.begin; c < bp.end; ++c) {
       const auto& cp = cluster_pairs[c];
-      if (!near(cluster_center(cp.a), cluster_center(cp.b),
+      if (!near(cluster_center_[cp.a], cluster_center_[cp.b],
                 clusters[cp.a].radius + clusters[cp.b].radius + 2.0 * padding))
         continue;
       ensure(cp.a);
@@ -815,7 +808,7 @@ void CollisionChecker::body_distances(const Eigen::Ref<const Eigen::VectorXd>& q
         continue;
       }
       for (int c : bodies[b].clusters) {
-        const double lc = sphere_aabb_gap(cluster_center(c), clusters[c].radius, lo, hi);
+        const double lc = sphere_aabb_gap(cluster_center_[c], clusters[c].radius, lo, hi);
         if (lc >= best) continue;
         ensure(c);
         for (int s : clusters[c].shapes) {
@@ -843,7 +836,7 @@ void CollisionChecker::body_distances(const Eigen::Ref<const Eigen::VectorXd>& q
     }
     for (int c = bp.begin; c < bp.end; ++c) {
       const auto& cp = cluster_pairs[c];
-      const double lc = (cluster_center(cp.a) - cluster_center(cp.b)).norm() -
+      const double lc = (cluster_center_[cp.a] - cluster_center_[cp.b]).norm() -
                         clusters[cp.a].radius - clusters[cp.b].radius;
       if (lc >= best) continue;
       ensure(cp.a);

@@ -219,8 +219,7 @@ class CollisionChecker {
   // (begin_state + pose_body), so a state rejected by its first pair costs one chain of FK.
   void update(const Eigen::Ref<const Eigen::VectorXd>& q);
   void begin_state(const Eigen::Ref<const Eigen::VectorXd>& q);
-  void pose_body(int body);  // parents first; also the body's bounding-sphere centre
-  const Eigen::Vector3d& cluster_center(int cluster);  // on first use per state
+  void pose_body(int body);  // parents first; also the body's bounding and cluster centres
   void ensure(int cluster);  // poses of the cluster's shapes for the current state
   void ensure_all();
   bool check(double padding, Contact* contact);
@@ -237,7 +236,7 @@ class CollisionChecker {
   std::vector<Eigen::Vector3d> shape_p_;
   std::vector<Eigen::Vector3d> body_center_;
   std::vector<Eigen::Vector3d> cluster_center_;
-  std::vector<unsigned long long> cluster_stamp_, body_stamp_, center_stamp_;
+  std::vector<unsigned long long> cluster_stamp_, body_stamp_;
   unsigned long long stamp_ = 0;
   const double* q_ = nullptr;  // the state being checked (valid during one call)
   std::vector<int> shape_cluster_;
