@@ -4,8 +4,9 @@
 // motor loops (PCR) or monitors + set-points (arm), send, log row — and, when paced, the period
 // error and deadline misses.
 //   bench_pcr_executor [REFERENCE=circle] [paced|fast] [ARM_JOINTS=2]
-// The PCR figure leaves out the simulated robot's step (its rod-model equilibrium is the plant,
-// not the executor); the arm figure includes its simulated drives (as bench_executor says).
+// Both work figures leave out the simulated plant's step (the PCR's rod-model equilibrium, the
+// arm's CiA 402 drives), printed apart as "sim step"; period error and misses follow CyclePacer's
+// definitions (hardware/executor.hpp), the same as bench_executor's.
 // `fast` runs on simulated time as fast as possible: overhead figures only.
 #include <cmath>
 #include <cstdio>
@@ -36,8 +37,9 @@ int main(int argc, char** argv) {
     std::printf("bench_pcr_executor: reference %s (%.1f s), %s, simulated bus\n",
                 reference_name.c_str(), reference.reference.duration(),
                 paced ? "paced at 1 kHz (SCHED_FIFO tried)" : "simulated time, unpaced");
-    std::printf("  %-22s %9s %9s %9s %9s %9s %9s %7s %9s\n", "executor", "work mean", "work p99",
-                "ctrl upd", "late p50", "late p99", "late max", "misses", "RMSE mm");
+    std::printf("  %-22s %9s %9s %9s %9s %9s %9s %9s %7s %9s\n", "executor", "work mean",
+                "work p99", "sim step", "ctrl upd", "late p50", "late p99", "late max", "misses",
+                "RMSE mm");
     double duration = 0.0;
     bool ok = true;
     for (const char* controller : {"cc", "pid", "model"}) {
@@ -48,11 +50,12 @@ int main(int argc, char** argv) {
       const PcrExecutorResult r = PcrExecutor(model, p).run(reference);
       ok = ok && r.reason == PcrStopReason::Finished;
       duration = std::max(duration, r.cycles * 1e-3);
-      std::printf("  %-22s %6.1f us %6.1f us %6.1f us %6.1f us %6.1f us %6.1f us %7ld %9.1f  %s\n",
-                  (std::string("pcr ") + controller).c_str(), r.overhead_mean_us, r.overhead_p99_us,
-                  r.controller_update_us, r.period_error_p50_us, r.period_error_p99_us,
-                  r.period_error_max_us, r.deadline_misses, r.tracking_rmse * 1e3,
-                  pcr_stop_reason_name(r.reason));
+      std::printf(
+          "  %-22s %6.1f us %6.1f us %6.1f us %6.1f us %6.1f us %6.1f us %6.1f us %7ld %9.1f  %s\n",
+          (std::string("pcr ") + controller).c_str(), r.overhead_mean_us, r.overhead_p99_us,
+          r.sim_step_mean_us, r.controller_update_us, r.period_error_p50_us, r.period_error_p99_us,
+          r.period_error_max_us, r.deadline_misses, r.tracking_rmse * 1e3,
+          pcr_stop_reason_name(r.reason));
     }
     // The arm executor over the same duration: 0.4 rad, 4 s sinusoids from rest.
     ArmExecutorParameters a;
@@ -79,10 +82,11 @@ int main(int argc, char** argv) {
     a.sim.paced = paced;
     const ArmExecutorResult r = ArmExecutor(a).run(plan);
     ok = ok && r.reason == StopReason::Finished;
-    std::printf("  %-22s %6.1f us %6.1f us %9s %6.1f us %6.1f us %6.1f us %7ld %9s  %s\n",
+    std::printf("  %-22s %6.1f us %6.1f us %6.1f us %9s %6.1f us %6.1f us %6.1f us %7ld %9s  %s\n",
                 ("arm, " + std::to_string(joints) + " joints").c_str(), r.overhead_mean_us,
-                r.overhead_p99_us, "-", r.period_error_p50_us, r.period_error_p99_us,
-                r.period_error_max_us, r.deadline_misses, "-", stop_reason_name(r.reason));
+                r.overhead_p99_us, r.sim_step_mean_us, "-", r.period_error_p50_us,
+                r.period_error_p99_us, r.period_error_max_us, r.deadline_misses, "-",
+                stop_reason_name(r.reason));
     std::printf(
         "  issue #9 targets: work <= 20 us per cycle; p99 period error <= 100 us, no "
         "missed deadline (idle machine)\n");

@@ -234,16 +234,6 @@ const char* phase_name(int phase) {
 double timespec_s(const timespec& ts) {
   return ts.tv_sec + ts.tv_nsec * 1e-9;
 }
-timespec to_timespec(double s) {
-  timespec ts;
-  ts.tv_sec = static_cast<time_t>(std::floor(s));
-  ts.tv_nsec = static_cast<long>((s - std::floor(s)) * 1e9);
-  if (ts.tv_nsec >= 1000000000L) {
-    ts.tv_sec += 1;
-    ts.tv_nsec -= 1000000000L;
-  }
-  return ts;
-}
 double now_s() {
   timespec ts;
   clock_gettime(CLOCK_MONOTONIC, &ts);
@@ -256,9 +246,10 @@ struct SimSink : FrameSink {
   void emit(const Frame& frame) override { endpoint->send(frame); }
 };
 
-struct Percentiles {
-  double p50 = 0, p99 = 0, max = 0, mean = 0;
-};
+}  // namespace
+
+// --- CyclePacer ---------------------------------------------------------------------------------
+
 Percentiles percentiles(std::vector<float> v) {
   Percentiles p;
   if (v.empty()) return p;
@@ -272,7 +263,166 @@ Percentiles percentiles(std::vector<float> v) {
   return p;
 }
 
+namespace {
+
+long long monotonic_ns() {
+  timespec ts;
+  clock_gettime(CLOCK_MONOTONIC, &ts);
+  return static_cast<long long>(ts.tv_sec) * 1000000000LL + ts.tv_nsec;
+}
+
+// Touches `bytes` of stack below the caller (64 KiB per frame), so that the loop's deeper calls
+// find their stack pages present (and, after mlockall, locked).
+__attribute__((noinline)) void prefault_stack(long bytes) {
+  constexpr long kChunk = 64 * 1024;
+  unsigned char chunk[kChunk];
+  std::memset(chunk, 0, sizeof chunk);
+  asm volatile("" : : "r"(chunk) : "memory");  // the stores are kept
+  if (bytes > kChunk) prefault_stack(bytes - kChunk);
+}
+
+inline void cpu_relax() {
+#if defined(__x86_64__) || defined(__i386__)
+  __builtin_ia32_pause();
+#endif
+}
+
 }  // namespace
+
+CyclePacer::CyclePacer(double period, bool realtime, const RealtimeOptions& options, long capacity)
+    : period_ns_(std::llround(period * 1e9)), spin_ns_(std::llround(options.spin * 1e9)) {
+  if (!(period > 0)) throw Error("cycle pacer: period must be > 0");
+  if (!(options.spin >= 0 && options.spin < period))
+    throw Error("cycle pacer: spin must be in [0, period), got " + fmt(options.spin) + " s");
+  if (options.priority < 1 || options.priority > 99)
+    throw Error("cycle pacer: SCHED_FIFO priority must be in 1..99, got " +
+                std::to_string(options.priority));
+  if (options.prefault_stack < 0 || options.prefault_stack > (4L << 20))
+    throw Error("cycle pacer: prefault_stack must be in 0..4 MiB");
+  capacity = std::max(1L, capacity);
+  // Allocated and touched here: recording a cycle never faults a page in.
+  late_us_.resize(static_cast<std::size_t>(capacity));
+  work_us_.resize(static_cast<std::size_t>(capacity));
+  late_us_.clear();
+  work_us_.clear();
+  const auto add_note = [this](const std::string& text) {
+    note_ += (note_.empty() ? "" : "; ") + text;
+  };
+  // The default 50 us timer slack of normal threads would show up as period error.
+  const int slack = prctl(PR_GET_TIMERSLACK, 0UL, 0UL, 0UL, 0UL);
+  if (slack >= 0) {
+    old_slack_ = static_cast<unsigned long>(slack);
+    slack_set_ = prctl(PR_SET_TIMERSLACK, 1UL, 0UL, 0UL, 0UL) == 0;
+  }
+  if (!realtime) {
+    note_ = "real-time scheduling not requested";
+    return;
+  }
+  old_policy_ = sched_getscheduler(0);
+  sched_param old_param{};
+  sched_getparam(0, &old_param);
+  old_priority_ = old_param.sched_priority;
+  if (options.cpu >= 0) {
+    cpu_set_t old_set;
+    CPU_ZERO(&old_set);
+    if (sched_getaffinity(0, sizeof old_set, &old_set) == 0) {
+      cpu_set_t set;
+      CPU_ZERO(&set);
+      if (options.cpu < CPU_SETSIZE) CPU_SET(options.cpu, &set);
+      if (options.cpu < CPU_SETSIZE && sched_setaffinity(0, sizeof set, &set) == 0) {
+        const auto* bytes = reinterpret_cast<const unsigned char*>(&old_set);
+        old_affinity_.assign(bytes, bytes + sizeof old_set);
+        pinned_cpu_ = options.cpu;
+      } else {
+        add_note("CPU " + std::to_string(options.cpu) + " affinity not granted (" +
+                 std::strerror(errno) + ")");
+      }
+    }
+  }
+  sched_param sp{};
+  sp.sched_priority = options.priority;
+  if (sched_setscheduler(0, SCHED_FIFO, &sp) == 0)
+    fifo_ = true;
+  else
+    add_note(std::string("SCHED_FIFO not granted (") + std::strerror(errno) + ")");
+  if (options.lock_memory) {
+    if (mlockall(MCL_CURRENT | MCL_FUTURE) == 0)
+      locked_ = true;
+    else
+      add_note(std::string("mlockall not granted (") + std::strerror(errno) + ")");
+  }
+  prefault_stack(options.prefault_stack);
+}
+
+CyclePacer::~CyclePacer() {
+  if (locked_) munlockall();
+  if (fifo_) {
+    sched_param sp{};
+    sp.sched_priority = old_priority_;
+    sched_setscheduler(0, old_policy_, &sp);
+  }
+  if (!old_affinity_.empty()) {
+    cpu_set_t set;
+    std::memcpy(&set, old_affinity_.data(), sizeof set);
+    sched_setaffinity(0, sizeof set, &set);
+  }
+  if (slack_set_) prctl(PR_SET_TIMERSLACK, old_slack_, 0UL, 0UL, 0UL);
+}
+
+void CyclePacer::start(double first_deadline) {
+  deadline_ns_ = std::llround(first_deadline * 1e9);
+}
+
+double CyclePacer::wait(bool paced) {
+  paced_ = paced;
+  if (paced) {
+    const long long wake = deadline_ns_ - spin_ns_;
+    timespec ts;
+    ts.tv_sec = static_cast<time_t>(wake / 1000000000LL);
+    ts.tv_nsec = static_cast<long>(wake % 1000000000LL);
+    while (clock_nanosleep(CLOCK_MONOTONIC, TIMER_ABSTIME, &ts, nullptr) == EINTR) {
+    }
+    start_ns_ = monotonic_ns();
+    if (spin_ns_ > 0 && start_ns_ < deadline_ns_) {
+      const long long spin_from = start_ns_;
+      while ((start_ns_ = monotonic_ns()) < deadline_ns_) cpu_relax();
+      spin_sum_us_ += (start_ns_ - spin_from) * 1e-3;
+    }
+    late_ = std::max(0LL, start_ns_ - deadline_ns_) * 1e-9;
+  } else {
+    start_ns_ = monotonic_ns();
+    late_ = 0.0;
+  }
+  return start_ns_ * 1e-9;
+}
+
+double CyclePacer::end_cycle(double excluded) {
+  const long long end = monotonic_ns();
+  const double work = std::max(0.0, (end - start_ns_) * 1e-9 - excluded);
+  if (paced_ && end > deadline_ns_ + period_ns_) ++misses_;
+  if (late_us_.size() < late_us_.capacity()) {
+    late_us_.push_back(paced_ ? static_cast<float>(late_ * 1e6) : 0.0f);
+    work_us_.push_back(static_cast<float>(work * 1e6));
+  }
+  deadline_ns_ += period_ns_;
+  return work;
+}
+
+CycleTiming CyclePacer::timing() const {
+  CycleTiming t;
+  t.cycles = static_cast<long>(late_us_.size());
+  t.deadline_misses = misses_;
+  const Percentiles late = percentiles(late_us_), work = percentiles(work_us_);
+  t.period_error_p50_us = late.p50;
+  t.period_error_p99_us = late.p99;
+  t.period_error_max_us = late.max;
+  t.period_error_mean_us = late.mean;
+  t.work_mean_us = work.mean;
+  t.work_p99_us = work.p99;
+  t.work_max_us = work.max;
+  t.spin_mean_us = t.cycles > 0 ? spin_sum_us_ / t.cycles : 0.0;
+  return t;
+}
 
 ArmExecutor::ArmExecutor(ArmExecutorParameters parameters) : p_(std::move(parameters)) {
   const int n = static_cast<int>(p_.limits.joint_names.size());
@@ -423,10 +573,10 @@ ArmExecutorResult ArmExecutor::run(const ArmPlan& plan) {
   constexpr int kJointColumns = 9;  // cmd pos vel statusword state ferr residual current torque
   const int cols = 4 + kJointColumns * n;
   std::vector<double> log;
-  log.reserve(static_cast<std::size_t>(capacity) * cols);
-  std::vector<float> lateness_us, overhead_us;
-  lateness_us.reserve(capacity);
-  overhead_us.reserve(capacity);
+  // Touched here (resize, then clear keeps the capacity): the rows never fault a page in, even
+  // when mlockall is not granted.
+  log.resize(static_cast<std::size_t>(capacity) * cols);
+  log.clear();
 
   // --- observer -------------------------------------------------------------------------------
   // Two configurations of the same first-order observer: "measured" (the drives' torque
@@ -461,29 +611,14 @@ ArmExecutorResult ArmExecutor::run(const ArmPlan& plan) {
   // The simulated arm's state (true, not measured) for the coupling torques.
   Eigen::VectorXd aq(n), aqd(n), aqdd(n), atau(n);
 
-  // --- real-time ------------------------------------------------------------------------------
-  int old_policy = sched_getscheduler(0);
-  sched_param old_param{};
-  sched_getparam(0, &old_param);
-  // The default 50 us timer slack of normal threads would show up as period error.
-  prctl(PR_SET_TIMERSLACK, 1UL, 0UL, 0UL, 0UL);
-  if (p_.realtime) {
-    sched_param sp{};
-    sp.sched_priority = 80;
-    if (sched_setscheduler(0, SCHED_FIFO, &sp) == 0) {
-      result.realtime_scheduling = true;
-    } else {
-      result.realtime_note = std::string("SCHED_FIFO not granted (") + std::strerror(errno) + ")";
-    }
-    if (mlockall(MCL_CURRENT | MCL_FUTURE) == 0) {
-      result.memory_locked = true;
-    } else {
-      result.realtime_note += std::string(result.realtime_note.empty() ? "" : "; ") +
-                              "mlockall not granted (" + std::strerror(errno) + ")";
-    }
-  } else {
-    result.realtime_note = "real-time scheduling not requested";
-  }
+  // --- real-time (SCHED_FIFO, affinity, mlockall, timer slack; restored when `pacer` ends) ----
+  std::optional<CyclePacer> pacer_storage;
+  pacer_storage.emplace(dt, p_.realtime, p_.realtime_options, capacity);
+  CyclePacer& pacer = *pacer_storage;
+  result.realtime_scheduling = pacer.realtime_scheduling();
+  result.memory_locked = pacer.memory_locked();
+  result.pinned_cpu = pacer.pinned_cpu();
+  result.realtime_note = pacer.note();
 
   // --- loop state (all sized here) ------------------------------------------------------------
   std::vector<double> cmd(n), cmd_prev(n), cmd_prev2(n), vel(n), start(n), delta(n);
@@ -513,21 +648,15 @@ ArmExecutorResult ArmExecutor::run(const ArmPlan& plan) {
     result.stop_time = t_now;
   };
 
-  const double wall0 = now_s() + 2 * dt;
-  double deadline = wall0;
+  pacer.start(now_s() + 2 * dt);
+  const bool paced = p_.sim.paced || !sim;
+  double sim_step_sum = 0.0;
   long cycle = 0;
   bool done = false;
   const double t_begin = sim ? 0.0 : now_s();  // master time: simulated, or CLOCK_MONOTONIC
   master.bring_up(t_begin);
   while (!done) {
-    if (p_.sim.paced || !sim) {
-      const timespec ts = to_timespec(deadline);
-      while (clock_nanosleep(CLOCK_MONOTONIC, TIMER_ABSTIME, &ts, nullptr) == EINTR) {
-      }
-    }
-    const double woke = now_s();
-    const double late = woke - deadline;
-    if (late > dt) ++result.deadline_misses;
+    const double woke = pacer.wait(paced);  // period error: taken here, before any work
     const double t = sim ? cycle * dt : woke;
     t_now = t - t_begin;
 
@@ -764,8 +893,11 @@ ArmExecutorResult ArmExecutor::run(const ArmPlan& plan) {
       }
     }
 
-    // Simulated drives answer within the cycle (lock-step, see the header).
+    // Simulated drives answer within the cycle (lock-step, see the header). Their step is the
+    // plant, not the executor: timed apart, excluded from the overhead.
+    double sim_step = 0.0;
     if (sim) {
+      const double sim_begin = now_s();
       if (t >= faults.bus_off_time && !bus->bus_off()) bus->set_bus_off(true);
       Frame in;
       while (drive_endpoint->receive(in, 0.0) == TransportStatus::Ok)
@@ -788,6 +920,8 @@ ArmExecutorResult ArmExecutor::run(const ArmPlan& plan) {
         bad.size = 3;
         drive_endpoint->send(bad);
       }
+      sim_step = now_s() - sim_begin;
+      sim_step_sum += sim_step;
     }
 
     // Log row.
@@ -814,21 +948,17 @@ ArmExecutorResult ArmExecutor::run(const ArmPlan& plan) {
         log.push_back(fb.current);
         log.push_back(fb.joint_torque);
       }
-      log.push_back(late * 1e6);
-      const double work = now_s() - woke;
-      log.push_back(work * 1e6);
-      lateness_us.push_back(static_cast<float>(std::max(0.0, late) * 1e6));
-      overhead_us.push_back(static_cast<float>(work * 1e6));
+      log.push_back(pacer.lateness() * 1e6);
+      // Host work so far (the row's own last push is not in it).
+      log.push_back(std::max(0.0, now_s() - woke - sim_step) * 1e6);
     }
     if (p_.cycle_hook) p_.cycle_hook(cycle);
+    pacer.end_cycle(sim_step);
     ++cycle;
-    deadline += dt;
   }
   if (candump) candump->flush();
-  if (p_.realtime) {
-    if (result.realtime_scheduling) sched_setscheduler(0, old_policy, &old_param);
-    if (result.memory_locked) munlockall();
-  }
+  const CycleTiming timing = pacer.timing();
+  pacer_storage.reset();  // scheduling, affinity, memory lock and timer slack restored
 
   // --- result ---------------------------------------------------------------------------------
   result.reason = reason;
@@ -887,12 +1017,7 @@ ArmExecutorResult ArmExecutor::run(const ArmPlan& plan) {
       break;
     default: result.message = reason_text ? reason_text : ""; break;
   }
-  const Percentiles late_p = percentiles(lateness_us), work_p = percentiles(overhead_us);
-  result.period_error_p50_us = late_p.p50;
-  result.period_error_p99_us = late_p.p99;
-  result.period_error_max_us = late_p.max;
-  result.overhead_mean_us = work_p.mean;
-  result.overhead_p99_us = work_p.p99;
+  record_loop_timing(timing, cycle > 0 ? sim_step_sum / cycle * 1e6 : 0.0, result);
   result.frames_sent = transport->counters().frames_sent;
   result.frames_received = transport->counters().frames_received;
   result.malformed_received = master.counters().malformed;

@@ -142,6 +142,101 @@ struct SimulatedBusOptions {
   PcrMotorParameters motor = SimulatedCia402Drive::default_motor();  // every joint
 };
 
+// --- pacing of the 1 kHz loops ---------------------------------------------------------------
+// CyclePacer paces ArmExecutor, PcrExecutor and the bare clock_nanosleep baseline of
+// benches/bench_executor.cpp with the same code, so their figures mean the same thing:
+//  * period error of a cycle: the moment the cycle's work can begin (after the sleep on the
+//    absolute CLOCK_MONOTONIC deadline, TIMER_ABSTIME, and the optional spin) minus that
+//    deadline. It is taken BEFORE any work of the cycle: what the cycle does (the receive, the
+//    monitors, the simulated drives) only shows in it when it pushes a later cycle's start past
+//    that cycle's deadline.
+//  * deadline miss: the cycle ended (frames sent, simulated drives stepped, log row written)
+//    after the next cycle's deadline, i.e. period error + cycle time > period; for a loop that
+//    does nothing this is "woke more than one period late". Late cycles are not skipped: the
+//    deadlines stay on the absolute grid and the loop catches up, so a stall of d seconds counts
+//    about d / period misses.
+//  * work: cycle start -> end, minus what the caller excludes (the simulated plant's step).
+// Unpaced (tests on simulated time): no sleep, period error 0, no misses; work still measured.
+struct RealtimeOptions {
+  int priority = 80;        // SCHED_FIFO priority, 1..99
+  int cpu = -1;             // >= 0: pin the loop's thread to this CPU for the run
+  double spin = 0.0;        // [s] sleep until deadline - spin, then busy-wait to the deadline:
+                            // hides wake-up latencies shorter than spin, costs about
+                            // (spin - wake-up latency) / period of one core; 0: off
+  bool lock_memory = true;  // mlockall(MCL_CURRENT | MCL_FUTURE): no page faults in the loop
+  long prefault_stack = 256 * 1024;  // [bytes] of stack touched before the loop
+};
+
+struct CycleTiming {
+  long cycles = 0;  // paced cycles recorded
+  long deadline_misses = 0;
+  double period_error_p50_us = 0, period_error_p99_us = 0, period_error_max_us = 0;
+  double period_error_mean_us = 0;
+  double work_mean_us = 0, work_p99_us = 0, work_max_us = 0;
+  double spin_mean_us = 0;  // busy-wait per cycle (CPU the spin costs)
+};
+// Copies the loop's timing into an executor result (ArmExecutorResult, PcrExecutorResult: the
+// same field names); the simulated plant's step is given apart (sim_step_mean_us).
+template <typename Result>
+void record_loop_timing(const CycleTiming& timing, double sim_step_mean_us, Result& result) {
+  result.deadline_misses = timing.deadline_misses;
+  result.period_error_p50_us = timing.period_error_p50_us;
+  result.period_error_p99_us = timing.period_error_p99_us;
+  result.period_error_max_us = timing.period_error_max_us;
+  result.overhead_mean_us = timing.work_mean_us;
+  result.overhead_p99_us = timing.work_p99_us;
+  result.spin_mean_us = timing.spin_mean_us;
+  result.sim_step_mean_us = sim_step_mean_us;
+}
+// p50 / p99 / max / mean of a sample (p99: the ceil(0.99 n)-th smallest). Allocates.
+struct Percentiles {
+  double p50 = 0, p99 = 0, max = 0, mean = 0;
+};
+Percentiles percentiles(std::vector<float> values);
+
+class CyclePacer {
+ public:
+  // realtime = false: only the timer slack (1 ns) is set. Otherwise SCHED_FIFO at
+  // options.priority, the CPU affinity and mlockall are tried (never required; what was not
+  // granted is in note()), and the stack is prefaulted. capacity: cycles recorded (storage
+  // allocated and touched here; cycles beyond are counted in misses but not in percentiles).
+  // Everything is restored by the destructor. Throws trajcal::Error for bad options.
+  CyclePacer(double period, bool realtime, const RealtimeOptions& options, long capacity);
+  ~CyclePacer();
+  CyclePacer(const CyclePacer&) = delete;
+  CyclePacer& operator=(const CyclePacer&) = delete;
+
+  bool realtime_scheduling() const { return fifo_; }
+  bool memory_locked() const { return locked_; }
+  int pinned_cpu() const { return pinned_cpu_; }     // -1: not pinned
+  const std::string& note() const { return note_; }  // empty: everything requested granted
+
+  void start(double first_deadline);  // [s] CLOCK_MONOTONIC
+  // Waits for the current cycle's deadline (paced) and returns the cycle's start [s,
+  // CLOCK_MONOTONIC]. Does not allocate.
+  double wait(bool paced = true);
+  double lateness() const { return late_; }  // [s] period error of the current cycle
+  // Ends the current cycle; returns its work [s] (start -> now minus `excluded` s). Does not
+  // allocate.
+  double end_cycle(double excluded = 0.0);
+  CycleTiming timing() const;  // allocates (sorts copies): after the loop
+
+ private:
+  long long period_ns_, spin_ns_;
+  long long deadline_ns_ = 0, start_ns_ = 0;
+  bool paced_ = true;
+  double late_ = 0.0;
+  bool fifo_ = false, locked_ = false, slack_set_ = false;
+  int pinned_cpu_ = -1;
+  int old_policy_ = 0, old_priority_ = 0;
+  unsigned long old_slack_ = 0;
+  std::vector<unsigned char> old_affinity_;  // cpu_set_t bytes
+  std::string note_;
+  std::vector<float> late_us_, work_us_;
+  long misses_ = 0;
+  double spin_sum_us_ = 0.0;
+};
+
 struct ArmExecutorParameters {
   ArmLimits limits;
   std::string bus = "sim";                // sim | virtual:NAME | socketcan:IFACE | slcan:DEV
@@ -159,6 +254,7 @@ struct ArmExecutorParameters {
   double stop_timeout = 2.0;              // [s] quick stop -> standstill, then disable anyway
   double bring_up_timeout = 5.0;          // [s]
   bool realtime = true;                   // try SCHED_FIFO + mlockall (never fails)
+  RealtimeOptions realtime_options;       // priority, CPU, spin, ... (see CyclePacer)
   std::string log_dir;                    // empty: no files
   bool candump = false;                   // also write DIR/execute.candump.log
   // Map current / torque actual into TPDO2 (the bus budget counts 4 more bytes per node) and
@@ -208,10 +304,17 @@ struct ArmExecutorResult {
   double stop_value = 0.0;         // following error [rad] / residual [N m] of the trigger
   long cycles = 0;                 // executed (= log rows)
   long plan_samples_streamed = 0;
-  long deadline_misses = 0;  // cycles that started more than one period late
+  // Paced loop timing, CyclePacer's definitions (0 when unpaced): a miss is a cycle that ended
+  // after the next cycle's deadline; period error = cycle start (before any work) - deadline.
+  long deadline_misses = 0;
   double period_error_p50_us = 0, period_error_p99_us = 0, period_error_max_us = 0;
-  double overhead_mean_us = 0, overhead_p99_us = 0;  // work per cycle, sleep excluded
-  double max_following_error = 0;                    // [rad]
+  // Host work per cycle (receive -> monitors -> set-points -> send, log row): sleep and the
+  // simulated drives' step excluded; the step is sim_step_mean_us (bus "sim" only).
+  double overhead_mean_us = 0, overhead_p99_us = 0;
+  double sim_step_mean_us = 0;
+  double spin_mean_us = 0;           // busy-wait per cycle (RealtimeOptions::spin)
+  int pinned_cpu = -1;               // RealtimeOptions::cpu when granted
+  double max_following_error = 0;    // [rad]
   double max_stop_deceleration = 0;  // [rad/s^2] of the set-points during the controlled stop
   double approach_duration = 0;      // [s], 0 when none
   bool realtime_scheduling = false, memory_locked = false;

@@ -1,8 +1,5 @@
 #include "hardware/pcr_executor.hpp"
 
-#include <sched.h>
-#include <sys/mman.h>
-#include <sys/prctl.h>
 #include <time.h>
 
 #include <algorithm>
@@ -14,6 +11,7 @@
 #include <optional>
 
 #include "hardware/candump_log.hpp"
+#include "hardware/executor.hpp"
 #include "hardware/simulated_pcr.hpp"
 #include "problems/error.hpp"
 #include "problems/text_files.hpp"
@@ -206,36 +204,10 @@ const char* reading_name(int reading) {
 double timespec_s(const timespec& ts) {
   return ts.tv_sec + ts.tv_nsec * 1e-9;
 }
-timespec to_timespec(double s) {
-  timespec ts;
-  ts.tv_sec = static_cast<time_t>(std::floor(s));
-  ts.tv_nsec = static_cast<long>((s - std::floor(s)) * 1e9);
-  if (ts.tv_nsec >= 1000000000L) {
-    ts.tv_sec += 1;
-    ts.tv_nsec -= 1000000000L;
-  }
-  return ts;
-}
 double now_s() {
   timespec ts;
   clock_gettime(CLOCK_MONOTONIC, &ts);
   return timespec_s(ts);
-}
-
-struct Percentiles {
-  double p50 = 0, p99 = 0, max = 0, mean = 0;
-};
-Percentiles percentiles(std::vector<float> v) {
-  Percentiles p;
-  if (v.empty()) return p;
-  double sum = 0;
-  for (float x : v) sum += x;
-  p.mean = sum / v.size();
-  std::sort(v.begin(), v.end());
-  p.p50 = v[v.size() / 2];
-  p.p99 = v[std::min(v.size() - 1, static_cast<std::size_t>(std::ceil(0.99 * v.size())) - 1)];
-  p.max = v.back();
-  return p;
 }
 
 // The end effector from the encoders (CC forward kinematics), for buses without a tracker.
@@ -377,31 +349,19 @@ PcrExecutorResult PcrExecutor::run(const PcrExecutionReference& reference) {
   const long capacity = static_cast<long>((bring_up_bound + run_bound + stop_bound) / dt) + 100;
   const int cols = kFixedColumns + kMotorColumns * n;
   std::vector<double> log;
-  log.reserve(static_cast<std::size_t>(capacity) * cols);
-  std::vector<float> lateness_us, overhead_us;
-  lateness_us.reserve(capacity);
-  overhead_us.reserve(capacity);
+  // Touched here (resize, then clear keeps the capacity): the rows never fault a page in, even
+  // when mlockall is not granted.
+  log.resize(static_cast<std::size_t>(capacity) * cols);
+  log.clear();
 
-  // --- real-time ------------------------------------------------------------------------------
-  int old_policy = sched_getscheduler(0);
-  sched_param old_param{};
-  sched_getparam(0, &old_param);
-  prctl(PR_SET_TIMERSLACK, 1UL, 0UL, 0UL, 0UL);
-  if (p_.realtime) {
-    sched_param sp{};
-    sp.sched_priority = 80;
-    if (sched_setscheduler(0, SCHED_FIFO, &sp) == 0)
-      result.realtime_scheduling = true;
-    else
-      result.realtime_note = std::string("SCHED_FIFO not granted (") + std::strerror(errno) + ")";
-    if (mlockall(MCL_CURRENT | MCL_FUTURE) == 0)
-      result.memory_locked = true;
-    else
-      result.realtime_note += std::string(result.realtime_note.empty() ? "" : "; ") +
-                              "mlockall not granted (" + std::strerror(errno) + ")";
-  } else {
-    result.realtime_note = "real-time scheduling not requested";
-  }
+  // --- real-time (CyclePacer, hardware/executor.hpp: the arm executor's pacing and figures) ---
+  std::optional<CyclePacer> pacer_storage;
+  pacer_storage.emplace(dt, p_.realtime, p_.realtime_options, capacity);
+  CyclePacer& pacer = *pacer_storage;
+  result.realtime_scheduling = pacer.realtime_scheduling();
+  result.memory_locked = pacer.memory_locked();
+  result.pinned_cpu = pacer.pinned_cpu();
+  result.realtime_note = pacer.note();
 
   // --- loop state (all sized here) ------------------------------------------------------------
   Phase phase = Phase::BringUp;
@@ -452,21 +412,15 @@ PcrExecutorResult PcrExecutor::run(const PcrExecutionReference& reference) {
       if (m.state() == OdriMasterState::Starting || m.state() == OdriMasterState::Running) m.stop();
   };
 
-  const double wall0 = now_s() + 2 * dt;
-  double deadline = wall0;
+  pacer.start(now_s() + 2 * dt);
+  const bool paced = p_.sim.paced || !sim;
+  double robot_step_sum = 0.0;
   long cycle = 0;
   bool done = false;
   const double t_begin = sim ? 0.0 : now_s();
   for (OdriMaster& m : masters) m.start(t_begin);
   while (!done) {
-    if (p_.sim.paced || !sim) {
-      const timespec ts = to_timespec(deadline);
-      while (clock_nanosleep(CLOCK_MONOTONIC, TIMER_ABSTIME, &ts, nullptr) == EINTR) {
-      }
-    }
-    const double woke = now_s();
-    const double late = woke - deadline;
-    if (late > dt) ++result.deadline_misses;
+    const double woke = pacer.wait(paced);  // period error: taken here, before any work
     const double t = sim ? cycle * dt : woke;
 
     // Receive: every frame to every board's master; a frame no master takes is unknown.
@@ -672,10 +626,17 @@ PcrExecutorResult PcrExecutor::run(const PcrExecutionReference& reference) {
       }
     }
 
-    // Host work ends here; the simulated robot's step is the plant, not the executor.
-    const double work = now_s() - woke;
+    // Host work up to the send (the log column); the simulated robot's step is the plant, not
+    // the executor: timed apart, excluded from the overhead.
+    const double sent = now_s();
+    const double work = sent - woke;
     // The simulated robot answers within the cycle (lock-step, see the header).
-    if (robot) robot->step(t, dt);
+    double robot_step = 0.0;
+    if (robot) {
+      robot->step(t, dt);
+      robot_step = now_s() - sent;
+      robot_step_sum += robot_step;
+    }
 
     // Log row.
     if (static_cast<long>(log.size()) + cols > static_cast<long>(log.capacity())) {
@@ -711,20 +672,16 @@ PcrExecutorResult PcrExecutor::run(const PcrExecutionReference& reference) {
       for (int k = 0; k < boards; ++k)
         error_bits |= static_cast<int>(masters[k].feedback().status.error) << (3 * k);
       log.push_back(static_cast<double>(error_bits));
-      log.push_back(late * 1e6);
+      log.push_back(pacer.lateness() * 1e6);
       log.push_back(work * 1e6);
-      lateness_us.push_back(static_cast<float>(std::max(0.0, late) * 1e6));
-      overhead_us.push_back(static_cast<float>(work * 1e6));
     }
     if (p_.cycle_hook) p_.cycle_hook(cycle);
+    pacer.end_cycle(robot_step);  // overhead: receive -> send + log row, robot step excluded
     ++cycle;
-    deadline += dt;
   }
   if (candump) candump->flush();
-  if (p_.realtime) {
-    if (result.realtime_scheduling) sched_setscheduler(0, old_policy, &old_param);
-    if (result.memory_locked) munlockall();
-  }
+  const CycleTiming timing = pacer.timing();
+  pacer_storage.reset();  // scheduling, affinity, memory lock and timer slack restored
 
   // --- result ---------------------------------------------------------------------------------
   result.reason = reason;
@@ -794,12 +751,7 @@ PcrExecutorResult PcrExecutor::run(const PcrExecutionReference& reference) {
   if (reason != PcrStopReason::Commander && result.commander_termination != PcrTermination::None &&
       reason != PcrStopReason::Finished)
     result.message += std::string(" (commander: ") + to_string(result.commander_termination) + ")";
-  const Percentiles late_p = percentiles(lateness_us), work_p = percentiles(overhead_us);
-  result.period_error_p50_us = late_p.p50;
-  result.period_error_p99_us = late_p.p99;
-  result.period_error_max_us = late_p.max;
-  result.overhead_mean_us = work_p.mean;
-  result.overhead_p99_us = work_p.p99;
+  record_loop_timing(timing, cycle > 0 ? robot_step_sum / cycle * 1e6 : 0.0, result);
   result.frames_sent = transport->counters().frames_sent;
   result.frames_received = transport->counters().frames_received;
   for (const OdriMaster& m : masters) result.malformed_received += m.counters().malformed;

@@ -55,6 +55,7 @@
 #include <vector>
 
 #include "hardware/bus_budget.hpp"
+#include "hardware/executor.hpp"  // CyclePacer, RealtimeOptions
 #include "hardware/odri_protocol.hpp"
 #include "hardware/virtual_bus.hpp"
 #include "planners/pcr_reference.hpp"
@@ -136,6 +137,7 @@ struct PcrExecutorParameters {
   double stop_timeout = 2.0;           // [s] brake phase bound
   double current_ramp_rate = 10.0;     // [A/s] current references ramp to zero
   bool realtime = true;                // try SCHED_FIFO + mlockall (never fails)
+  RealtimeOptions realtime_options;    // priority, CPU, spin, ... (CyclePacer, executor.hpp)
   std::string log_dir;                 // empty: no files
   bool candump = false;                // also write DIR/execute.candump.log
   const std::atomic<bool>* stop_flag = nullptr;  // operator stop (e.g. set by SIGINT)
@@ -177,10 +179,14 @@ struct PcrExecutorResult {
   PcrControllerKind controller = PcrControllerKind::PrismaticPid;
   long cycles = 0;
   long tracking_cycles = 0;  // cycles in REFERENCE_TRACKING
+  // Paced loop timing with CyclePacer's definitions (hardware/executor.hpp; 0 when unpaced).
   long deadline_misses = 0;
   double period_error_p50_us = 0, period_error_p99_us = 0, period_error_max_us = 0;
-  double overhead_mean_us = 0, overhead_p99_us = 0;  // host work per cycle (receive -> send),
-  // sleep and the simulated robot's step excluded
+  double overhead_mean_us = 0, overhead_p99_us = 0;  // host work per cycle (receive -> send,
+  // log row), sleep and the simulated robot's step excluded
+  double sim_step_mean_us = 0;      // the simulated robot's step (bus "sim")
+  double spin_mean_us = 0;          // busy-wait per cycle (RealtimeOptions::spin)
+  int pinned_cpu = -1;              // RealtimeOptions::cpu when granted
   double controller_update_us = 0;  // mean robot-controller update
   // Tracking (REFERENCE_TRACKING cycles): |EE - goal| with the true EE on the simulated bus,
   // the tracker reading otherwise.

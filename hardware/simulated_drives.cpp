@@ -141,6 +141,15 @@ void SimulatedOdriBoard::emit(FrameSink& sink, const Frame& frame, double t) {
   ++counters_.frames_sent;
 }
 
+void SimulatedOdriBoard::set_load_torque(int motor, double torque) {
+  if (motor != 0 && motor != 1)
+    throw Error("simulated odri board: motor must be 0 or 1, got " + std::to_string(motor));
+  if (!std::isfinite(torque))
+    throw Error("simulated odri board: load torque of motor " + std::to_string(motor) +
+                " must be finite");
+  load_input_[motor] = torque;
+}
+
 void SimulatedOdriBoard::step(double t, double dt, FrameSink& sink) {
   if (!started_) {
     started_ = true;
@@ -162,7 +171,7 @@ void SimulatedOdriBoard::step(double t, double dt, FrameSink& sink) {
       status_.motor_ready[m] = true;
     const bool driving = status_.system_enabled && status_.motor_enabled[m] &&
                          status_.error == odri::ErrorCode::None;
-    plants_[m].step(driving ? reference_[m] : 0.0, config_.load_torque, dt);
+    plants_[m].step(driving ? reference_[m] : 0.0, config_.load_torque + load_input_[m], dt);
     const double revs = plants_[m].measured_position() / odri::kRadPerRev;
     if (std::floor(revs) != index_revs_[m]) index_revs_[m] = std::floor(revs);
     if (rollover_error_ && std::abs(revs) >= 128.0) latch_error(odri::ErrorCode::PositionRollover);

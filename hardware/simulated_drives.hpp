@@ -13,7 +13,9 @@
 // Mechanics: problems/pcr_motor.hpp's PcrMotorPlant (ideal current loop saturated at
 // +-current_limit, torque k_t i, rotor inertia, viscous + Coulomb friction, gearbox G, encoder
 // quantisation). The load inertia J_load at the gearbox output enters as J_rotor + J_load / G^2
-// at the motor; a constant load torque at the output (gravity, a spring preload) is optional.
+// at the motor; a constant load torque at the output (gravity, a spring preload) is optional,
+// and SimulatedOdriBoard also takes a held per-motor load (set_load_torque: the PCR's tendon
+// tension, updated every step by hardware/simulated_pcr.hpp).
 //
 // SimulatedOdriBoard (one micro-driver, two motors): the current reference is applied while the
 // system and the motor are enabled; a motor becomes ready `ready_delay` after it is enabled
@@ -88,6 +90,7 @@ struct SimulatedOdriBoardConfig {
   PcrMotorParameters motor;               // both motors
   double load_inertia = 0.0;              // [kg m^2] at the gearbox output, per motor
   double load_torque = 0.0;               // [N m] at the gearbox output, opposing positive rotation
+                                          // (both motors; set_load_torque adds a per-motor input)
   std::array<double, 2> initial_angle{};  // motor angles [rad]
   double ready_delay = 0.05;              // [s] enable motor -> ready
   double feedback_period = 1e-3;          // [s] 1 kHz
@@ -103,6 +106,15 @@ class SimulatedOdriBoard {
 
   void on_frame(const Frame& frame);
   void step(double t, double dt, FrameSink& sink);
+
+  // A held load on motor m (0 or 1) from the next step on: the torque [N m] at the gearbox
+  // output (the spindle: the tendon tension times the spindle radius for the PCR), positive when
+  // it opposes positive motor rotation (PcrMotorPlant::step's load_torque_at_spindle), added to
+  // config.load_torque. It reaches the motor as torque / (G eta); at rest the board's current
+  // settles where k_t i balances it. Throws trajcal::Error for m not 0 / 1 or a non-finite
+  // torque; allocation-free.
+  void set_load_torque(int motor, double torque);
+  double load_torque(int motor) const { return config_.load_torque + load_input_[motor]; }
 
   // Test hooks: latch an error (as the firmware would), or silence all output from time t.
   void inject_error(odri::ErrorCode error) { latch_error(error); }
@@ -123,6 +135,7 @@ class SimulatedOdriBoard {
   std::array<PcrMotorPlant, 2> plants_;
   odri::Status status_;
   std::array<double, 2> reference_{};
+  std::array<double, 2> load_input_{};  // set_load_torque [N m] at the spindle
   std::array<double, 2> enabled_since_{};
   std::array<bool, 2> enable_pending_{};
   std::array<double, 2> index_revs_{};  // last encoder index crossed [rev]

@@ -42,12 +42,20 @@ SimulatedPcrRobot::SimulatedPcrRobot(const PcrModel& model, const PcrSimParamete
       boards_.back()->drop_output_from(options_.faults.drop_feedback_time);
   }
   effective_.setZero(n);
+  tension_.setZero(n);
   for (int i = 0; i < n; ++i)
     effective_[i] = std::clamp(boards_[i / 2]->motor(i % 2).effective_motor_angle(),
                                -model_.max_motor_angle(), model_.max_motor_angle());
   const PcrRodResult r = rod_.solve(effective_, PcrRodLoads{});
   if (!r.success()) throw Error("simulated PCR: the rod model fails at the start: " + r.message);
   ee_ = r.ee;
+  for (int i = 0; i < n; ++i) tension_[i] = r.arms[i].tendon_tension;
+}
+
+double SimulatedPcrRobot::motor_load(int arm) const {
+  return boards_[arm / 2]->motor(arm % 2).tendon_engaged()
+             ? tension_[arm] * model_.params().spindle_radius
+             : 0.0;
 }
 
 double SimulatedPcrRobot::motor_angle(int arm) const {
@@ -65,6 +73,9 @@ void SimulatedPcrRobot::step(double t, double dt) {
     boards_[faults.board]->inject_error(faults.board_error);
     error_injected_ = true;
   }
+  // The tendons load the motors with the tension of the last equilibrium (as pcr_sim does).
+  const int n = model_.num_arms();
+  for (int i = 0; i < n; ++i) boards_[i / 2]->set_load_torque(i % 2, motor_load(i));
   for (auto& board : boards_) board->step(t, dt, sink_);
   if (t >= faults.malformed_from) {
     Frame malformed;  // a position frame of board 0 with 3 bytes instead of 8
@@ -77,7 +88,6 @@ void SimulatedPcrRobot::step(double t, double dt) {
     endpoint_->send(unknown);
   }
   // The arms at the motors' effective angles (after the tendon slack).
-  const int n = model_.num_arms();
   for (int i = 0; i < n; ++i)
     effective_[i] = std::clamp(boards_[i / 2]->motor(i % 2).effective_motor_angle(),
                                -model_.max_motor_angle(), model_.max_motor_angle());
@@ -89,10 +99,12 @@ void SimulatedPcrRobot::step(double t, double dt) {
     loads.previous_ee = ee_;
   }
   const PcrRodResult r = rod_.solve(effective_, loads);
-  if (r.success())
+  if (r.success()) {
     ee_ = r.ee;
-  else
+    for (int i = 0; i < n; ++i) tension_[i] = r.arms[i].tendon_tension;
+  } else {
     ++rod_failures_;
+  }
 }
 
 PcrTrackerReading SimulatedPcrRobot::read(double t, Eigen::Vector2d& ee) {

@@ -9,11 +9,11 @@
 //     friction on the table solved implicitly, as planners/pcr_sim.hpp does;
 //   - the tracker (PcrTracker): the true EE plus Gaussian noise at the tracker rate (seeded,
 //     deterministic), as in the simulator.
-// Limitation: SimulatedOdriBoard takes a constant load torque (its config), so the tendon
-// tension of the rod equilibrium does not load the simulated motors here (the simulator of
-// planners/pcr_sim.hpp feeds it back). At the spindle it is a few N x 11 mm, i.e. < 1 mN m at
-// the motor after G = 64, under 2 % of the 2.5 A x k_t the current loop commands, which the
-// motor loops' integrators absorb.
+// The tendon tension loads the motors as in planners/pcr_sim.hpp: each step, every motor whose
+// tendon is engaged (out of the dead-band) gets the tension of the last rod equilibrium times
+// the spindle radius as its load at the spindle (SimulatedOdriBoard::set_load_torque; a slack
+// tendon carries none), held over the step. The tension starts at the equilibrium at the
+// initial angles; while the EE is blocked (fault) it keeps its last value.
 // Fault injection (PcrSimulatedFaults): a board going silent or latching an error, bus-off,
 // malformed and unknown frames, the tracker losing the EE, the EE blocked. Allocation-free per
 // step.
@@ -50,6 +50,10 @@ class SimulatedPcrRobot : public PcrTracker {
   int boards() const { return static_cast<int>(boards_.size()); }
   const SimulatedOdriBoard& board(int k) const { return *boards_[k]; }
   double motor_angle(int arm) const;  // true motor angle [rad]
+  // Tendon tension of the last rod equilibrium [N] (signed like the rod model's), and the load
+  // it puts on the motor [N m at the spindle] in the next step (0 while the tendon is slack).
+  double tendon_tension(int arm) const { return tension_[arm]; }
+  double motor_load(int arm) const;
   long rod_failures() const { return rod_failures_; }
 
  private:
@@ -66,7 +70,7 @@ class SimulatedPcrRobot : public PcrTracker {
   EndpointSink sink_;
   std::vector<std::unique_ptr<SimulatedOdriBoard>> boards_;
   PcrRodModel rod_;
-  PcrArmVector effective_;
+  PcrArmVector effective_, tension_;
   Eigen::Vector2d ee_ = Eigen::Vector2d::Zero();
   long rod_failures_ = 0;
   bool error_injected_ = false;

@@ -123,7 +123,9 @@ TEST(CliExecute, JsonNamesTheObserverTorqueSourceAndTheMasterState) {
   const auto j = nlohmann::json::parse(r.out);
   EXPECT_EQ(j["final_state"], j["master_state"]);
   EXPECT_TRUE(j["drives_state_known"].get<bool>());
-  if (j["observer"]["enabled"].get<bool>()) EXPECT_EQ(j["observer"]["torque"], "model");
+  if (j["observer"]["enabled"].get<bool>()) {
+    EXPECT_EQ(j["observer"]["torque"], "model");
+  }
 }
 
 }  // namespace

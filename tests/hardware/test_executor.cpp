@@ -2,6 +2,7 @@
 // enabling frame, the 1 kHz loop to Finished, every fault path ending in a stop with a complete
 // log that says why. No wall-clock assertion (jitter figures are only printed).
 #include <gtest/gtest.h>
+#include <time.h>
 
 #include <algorithm>
 #include <atomic>
@@ -191,6 +192,60 @@ struct BusSpy {
   std::unique_ptr<Transport> endpoint;
   long frames = 0;
 };
+
+// CyclePacer's definitions (the arm and PCR executors and bench_executor's bare loop share
+// them). No wall-clock figure is asserted, only orderings the clock guarantees: a cycle never
+// starts before its deadline (clock_nanosleep TIMER_ABSTIME never returns early, the spin waits
+// the rest), and a cycle that itself lasts longer than the period ends after the next deadline.
+TEST(CyclePacer, DefinitionsOfPeriodErrorAndDeadlineMiss) {
+  const auto now = [] {
+    timespec ts;
+    clock_gettime(CLOCK_MONOTONIC, &ts);
+    return ts.tv_sec + ts.tv_nsec * 1e-9;
+  };
+  for (const double spin : {0.0, 2e-4}) {
+    RealtimeOptions o;
+    o.spin = spin;
+    CyclePacer pacer(1e-3, false, o, 16);  // no SCHED_FIFO: any machine
+    EXPECT_FALSE(pacer.realtime_scheduling());
+    const double first = now() + 2e-3;
+    pacer.start(first);
+    for (int k = 0; k < 10; ++k) {
+      const double start = pacer.wait(true);
+      EXPECT_GE(start, first + k * 1e-3 - 1e-9) << "cycle " << k << " started early";
+      EXPECT_GE(pacer.lateness(), 0.0);
+      if (k == 5) {  // one cycle lasting 1.5 periods: it ends after the next deadline
+        while (now() - start < 1.5e-3) {
+        }
+      }
+      pacer.end_cycle();
+    }
+    const CycleTiming t = pacer.timing();
+    EXPECT_EQ(t.cycles, 10);
+    EXPECT_GE(t.deadline_misses, 1);
+    EXPECT_GE(t.period_error_max_us, t.period_error_p99_us);
+    EXPECT_GE(t.period_error_p99_us, t.period_error_p50_us);
+    EXPECT_GE(t.work_max_us, 1500.0);  // the long cycle's work
+  }
+  // Unpaced (simulated time): no sleep, no period error, no misses, work still measured.
+  CyclePacer unpaced(1e-3, false, RealtimeOptions{}, 4);
+  unpaced.start(now() + 10.0);
+  for (int k = 0; k < 6; ++k) {  // beyond the capacity: not recorded, no allocation
+    unpaced.wait(false);
+    EXPECT_EQ(unpaced.lateness(), 0.0);
+    unpaced.end_cycle();
+  }
+  EXPECT_EQ(unpaced.timing().cycles, 4);
+  EXPECT_EQ(unpaced.timing().deadline_misses, 0);
+  EXPECT_EQ(unpaced.timing().period_error_max_us, 0.0);
+  // Bad options are refused, naming the field.
+  RealtimeOptions bad;
+  bad.spin = 1e-3;
+  EXPECT_THROW(CyclePacer(1e-3, false, bad, 1), Error);
+  bad = RealtimeOptions{};
+  bad.priority = 0;
+  EXPECT_THROW(CyclePacer(1e-3, false, bad, 1), Error);
+}
 
 TEST(Executor, RejectedPlanSendsNothing) {
   for (int variant = 0; variant < 3; ++variant) {

@@ -232,17 +232,34 @@ TEST(PcrExecutor, TracksLikeTheOfflineClosedLoop) {
     EXPECT_EQ(r.commander_termination, PcrTermination::TrackingFinished);
     EXPECT_EQ(r.final_state, "stopped");
     EXPECT_NEAR(r.tracking_cycles * 1e-3, hline.duration(), 0.05);
-    EXPECT_LE(r.tracking_rmse, 1.5 * sim.rmse + 0.002);
-    EXPECT_GE(r.tracking_rmse, 0.5 * sim.rmse - 0.002);
+    // The simulated robot is the offline simulator's plant (rod model, tendon load on the
+    // motors, friction, tracker): the figures agree closely (model 1.17 vs 1.17 mm, pid 25.74
+    // vs 25.71 mm here).
+    EXPECT_LE(r.tracking_rmse, 1.2 * sim.rmse + 0.001);
+    EXPECT_GE(r.tracking_rmse, 0.8 * sim.rmse - 0.001);
     if (c == PcrControllerKind::ModelBased) {
       EXPECT_LT(r.tracking_rmse, 0.005);  // `pcr track`'s model controller: 1.0-1.8 mm
     } else {
       EXPECT_LT(r.tracking_rmse, 0.15);  // the P-type laws lag (26-82 mm offline)
     }
     EXPECT_LE(r.max_current, 2.5 + 1e-9);
-    EXPECT_LT(r.rest_speed_at_disable, p.rest_speed);
     EXPECT_EQ(r.malformed_received, 0);
     const Log log = expect_complete_log(r);
+    // The brake phase brings every motor to rest (its last row); then the current ramp takes
+    // away the holding current against the tendon tension (the simulated motors carry it,
+    // SimulatedOdriBoard::set_load_torque), so the bent arms back-drive the motors a little
+    // before the disable: ~3 rad/s at the motor (0.05 rad/s at the spindle) after the 15 ms ramp.
+    const int phase_column = column(log, "phase");
+    int last_brake = -1;
+    for (std::size_t k = 0; k < log.cells.size(); ++k)
+      if (log.cells[k][phase_column] == "brake") last_brake = static_cast<int>(k);
+    ASSERT_GE(last_brake, 0);
+    for (int i = 0; i < pcr().num_arms(); ++i)
+      EXPECT_LT(std::abs(std::stod(
+                    log.cells[last_brake][column(log, "qdot" + std::to_string(i) + "_rad_s")])),
+                p.rest_speed)
+          << "motor " << i;
+    EXPECT_LT(r.rest_speed_at_disable, 5.0 * p.rest_speed);
     // The commander went through its reference states, in order.
     bool starting = false, holding = false, tracking = false;
     for (const auto& row : log.cells) {

@@ -98,6 +98,61 @@ TEST(SimulatedOdriBoard, MotorGearboxLoadDynamics) {
   EXPECT_NEAR(board.motor(1).current(), config.motor.current_limit, 1e-12);  // saturated
 }
 
+// set_load_torque: a per-motor load at the spindle (the PCR's tendon tension x spindle radius),
+// reaching the motor as load / G: half the motor torque halves the acceleration, the full motor
+// torque holds the motor at rest; the other motor and the position frames see it too.
+TEST(SimulatedOdriBoard, LoadTorqueOpposesTheMotorPerMotor) {
+  const SimulatedOdriBoardConfig config = frictionless_board();
+  SimulatedOdriBoard board(config);
+  CollectingSink sink;
+  enable_board(board);
+  Frame reference;
+  ASSERT_TRUE(odri::encode_current_reference(1.0, 1.0, reference));
+  board.on_frame(reference);
+  const double gear = config.motor.gear_ratio;
+  const double kt = config.motor.torque_constant;
+  const double inertia = config.motor.rotor_inertia + config.load_inertia / (gear * gear);
+  const double hold = kt * 1.0 * gear;  // [N m] at the spindle that balances 1 A
+  EXPECT_EQ(board.load_torque(1), 0.0);
+  board.set_load_torque(1, 0.5 * hold);
+  EXPECT_DOUBLE_EQ(board.load_torque(1), 0.5 * hold);
+  EXPECT_EQ(board.load_torque(0), 0.0);
+  const double dt = 1e-3;
+  for (int k = 0; k < 100; ++k) board.step(k * dt, dt, sink);
+  const double t = 0.1;
+  EXPECT_NEAR(board.motor(0).velocity(), kt / inertia * t, 1e-6);        // unloaded
+  EXPECT_NEAR(board.motor(1).velocity(), 0.5 * kt / inertia * t, 1e-6);  // half the torque left
+  EXPECT_NEAR(board.motor(1).angle(), 0.25 * kt / inertia * t * t, 1e-6);
+  EXPECT_NEAR(board.motor(1).current(), 1.0, 1e-12);  // the current loop is ideal
+  // The full motor torque: motor 1 keeps its speed (no acceleration), motor 0 still speeds up.
+  board.set_load_torque(1, hold);
+  const double v0 = board.motor(0).velocity(), v1 = board.motor(1).velocity();
+  for (int k = 100; k < 200; ++k) board.step(k * dt, dt, sink);
+  EXPECT_NEAR(board.motor(1).velocity(), v1, 1e-9);
+  EXPECT_NEAR(board.motor(0).velocity(), v0 + kt / inertia * t, 1e-6);
+  // Beyond it the load drives the motor backwards; cleared, the motor accelerates again.
+  board.set_load_torque(1, 3.0 * hold);
+  for (int k = 200; k < 300; ++k) board.step(k * dt, dt, sink);
+  EXPECT_NEAR(board.motor(1).velocity(), v1 - 2.0 * kt / inertia * t, 1e-6);
+  board.set_load_torque(1, 0.0);
+  const double v1b = board.motor(1).velocity();
+  for (int k = 300; k < 400; ++k) board.step(k * dt, dt, sink);
+  EXPECT_NEAR(board.motor(1).velocity(), v1b + kt / inertia * t, 1e-6);
+  // It adds to the constant config.load_torque.
+  SimulatedOdriBoardConfig preloaded = config;
+  preloaded.load_torque = 0.25 * hold;
+  SimulatedOdriBoard board2(preloaded);
+  enable_board(board2);
+  board2.on_frame(reference);
+  board2.set_load_torque(0, 0.25 * hold);
+  EXPECT_DOUBLE_EQ(board2.load_torque(0), 0.5 * hold);
+  for (int k = 0; k < 100; ++k) board2.step(k * dt, dt, sink);
+  EXPECT_NEAR(board2.motor(0).velocity(), 0.5 * kt / inertia * t, 1e-6);
+  EXPECT_NEAR(board2.motor(1).velocity(), 0.75 * kt / inertia * t, 1e-6);
+  EXPECT_THROW(board.set_load_torque(2, 0.0), Error);
+  EXPECT_THROW(board.set_load_torque(0, std::nan("")), Error);
+}
+
 TEST(SimulatedOdriBoard, FrameRatesAndSendCommands) {
   SimulatedOdriBoard board;
   CollectingSink sink;
