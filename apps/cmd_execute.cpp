@@ -56,6 +56,30 @@ struct ExecuteOptions {
   bool dry_run = false, no_approach = false, candump = false, no_realtime = false;
 };
 
+nlohmann::json budget_json(const can::BusBudget& budget) {
+  return {{"load", budget.load},
+          {"frames_per_cycle_tx", budget.frames_per_cycle_tx},
+          {"frames_per_cycle_rx", budget.frames_per_cycle_rx},
+          {"bits_per_cycle", budget.bits_per_cycle},
+          {"verdict", can::bus_budget_verdict_name(budget.verdict)},
+          {"message", budget.message}};
+}
+
+// Loop timing and real-time state: the same fields in ArmExecutorResult and PcrExecutorResult.
+template <typename Result>
+void add_loop_timing_json(const Result& r, nlohmann::json& j) {
+  j["deadline_misses"] = r.deadline_misses;
+  j["period_error_us"] = {{"p50", r.period_error_p50_us},
+                          {"p99", r.period_error_p99_us},
+                          {"max", r.period_error_max_us}};
+  j["overhead_us"] = {{"mean", r.overhead_mean_us}, {"p99", r.overhead_p99_us}};
+  j["sim_step_mean_us"] = r.sim_step_mean_us;
+  j["realtime"] = {{"sched_fifo", r.realtime_scheduling},
+                   {"mlockall", r.memory_locked},
+                   {"pinned_cpu", r.pinned_cpu},
+                   {"note", r.realtime_note}};
+}
+
 std::atomic<bool> g_operator_stop{false};
 extern "C" void on_sigint(int) {
   g_operator_stop.store(true);
@@ -226,12 +250,7 @@ int run_execute_pcr(const ExecuteOptions& o, const PcrParameters& params) {
   j["path_length_m"] = ref.path_length();
   j["boards"] = boards;
   j["bus"] = o.bus;
-  j["bus_budget"] = {{"load", budget.load},
-                     {"frames_per_cycle_tx", budget.frames_per_cycle_tx},
-                     {"frames_per_cycle_rx", budget.frames_per_cycle_rx},
-                     {"bits_per_cycle", budget.bits_per_cycle},
-                     {"verdict", can::bus_budget_verdict_name(budget.verdict)},
-                     {"message", budget.message}};
+  j["bus_budget"] = budget_json(budget);
   if (o.dry_run) {
     j["dry_run"] = true;
     if (o.common.json) {
@@ -267,20 +286,13 @@ int run_execute_pcr(const ExecuteOptions& o, const PcrParameters& params) {
   j["commander_termination"] = to_string(r.commander_termination);
   j["cycles"] = r.cycles;
   j["tracking_cycles"] = r.tracking_cycles;
-  j["deadline_misses"] = r.deadline_misses;
-  j["period_error_us"] = {{"p50", r.period_error_p50_us},
-                          {"p99", r.period_error_p99_us},
-                          {"max", r.period_error_max_us}};
-  j["overhead_us"] = {{"mean", r.overhead_mean_us}, {"p99", r.overhead_p99_us}};
+  add_loop_timing_json(r, j);
   j["controller_update_us"] = r.controller_update_us;
   j["tracking"] = {{"rmse_m", r.tracking_rmse}, {"max_error_m", r.tracking_max_error}};
   j["max_current_A"] = r.max_current;
   j["stop_duration_s"] = r.stop_duration;
   j["rest_speed_at_disable_rad_s"] = r.rest_speed_at_disable;
   j["tracker"] = r.tracker_note;
-  j["realtime"] = {{"sched_fifo", r.realtime_scheduling},
-                   {"mlockall", r.memory_locked},
-                   {"note", r.realtime_note}};
   j["frames"] = {{"sent", r.frames_sent},
                  {"received", r.frames_received},
                  {"malformed", r.malformed_received},
@@ -411,12 +423,7 @@ int run_execute(const ExecuteOptions& o) {
       raw.t.size() != plan.q.size() ||
       std::abs((raw.t.size() > 1 ? raw.t[1] - raw.t[0] : p.sample_period) - p.sample_period) > 1e-9;
   j["bus"] = o.bus;
-  j["bus_budget"] = {{"load", budget.load},
-                     {"frames_per_cycle_tx", budget.frames_per_cycle_tx},
-                     {"frames_per_cycle_rx", budget.frames_per_cycle_rx},
-                     {"bits_per_cycle", budget.bits_per_cycle},
-                     {"verdict", can::bus_budget_verdict_name(budget.verdict)},
-                     {"message", budget.message}};
+  j["bus_budget"] = budget_json(budget);
   if (o.dry_run) {
     j["dry_run"] = true;
     if (o.common.json) {
@@ -459,16 +466,9 @@ int run_execute(const ExecuteOptions& o) {
   if (r.stop_joint >= 0) j["stop_joint"] = r.stop_joint;
   j["cycles"] = r.cycles;
   j["plan_samples_streamed"] = r.plan_samples_streamed;
-  j["deadline_misses"] = r.deadline_misses;
-  j["period_error_us"] = {{"p50", r.period_error_p50_us},
-                          {"p99", r.period_error_p99_us},
-                          {"max", r.period_error_max_us}};
-  j["overhead_us"] = {{"mean", r.overhead_mean_us}, {"p99", r.overhead_p99_us}};
+  add_loop_timing_json(r, j);
   j["max_following_error"] = r.max_following_error;
   j["approach_duration_s"] = r.approach_duration;
-  j["realtime"] = {{"sched_fifo", r.realtime_scheduling},
-                   {"mlockall", r.memory_locked},
-                   {"note", r.realtime_note}};
   j["observer"] = {{"enabled", r.observer_enabled},
                    {"note", r.observer_note},
                    {"torque", r.observer_torque},

@@ -231,15 +231,6 @@ const char* phase_name(int phase) {
   return phase >= 0 && phase < 7 ? names[phase] : "?";
 }
 
-double timespec_s(const timespec& ts) {
-  return ts.tv_sec + ts.tv_nsec * 1e-9;
-}
-double now_s() {
-  timespec ts;
-  clock_gettime(CLOCK_MONOTONIC, &ts);
-  return timespec_s(ts);
-}
-
 // Frames the simulated drives emit go onto their bus endpoint.
 struct SimSink : FrameSink {
   Transport* endpoint = nullptr;
@@ -615,10 +606,7 @@ ArmExecutorResult ArmExecutor::run(const ArmPlan& plan) {
   std::optional<CyclePacer> pacer_storage;
   pacer_storage.emplace(dt, p_.realtime, p_.realtime_options, capacity);
   CyclePacer& pacer = *pacer_storage;
-  result.realtime_scheduling = pacer.realtime_scheduling();
-  result.memory_locked = pacer.memory_locked();
-  result.pinned_cpu = pacer.pinned_cpu();
-  result.realtime_note = pacer.note();
+  record_realtime_state(pacer, result);
 
   // --- loop state (all sized here) ------------------------------------------------------------
   std::vector<double> cmd(n), cmd_prev(n), cmd_prev2(n), vel(n), start(n), delta(n);
@@ -648,12 +636,13 @@ ArmExecutorResult ArmExecutor::run(const ArmPlan& plan) {
     result.stop_time = t_now;
   };
 
-  pacer.start(now_s() + 2 * dt);
+  pacer.start(monotonic_time_s() + 2 * dt);
   const bool paced = p_.sim.paced || !sim;
   double sim_step_sum = 0.0;
   long cycle = 0;
   bool done = false;
-  const double t_begin = sim ? 0.0 : now_s();  // master time: simulated, or CLOCK_MONOTONIC
+  const double t_begin =
+      sim ? 0.0 : monotonic_time_s();  // master time: simulated, or CLOCK_MONOTONIC
   master.bring_up(t_begin);
   while (!done) {
     const double woke = pacer.wait(paced);  // period error: taken here, before any work
@@ -897,7 +886,7 @@ ArmExecutorResult ArmExecutor::run(const ArmPlan& plan) {
     // plant, not the executor: timed apart, excluded from the overhead.
     double sim_step = 0.0;
     if (sim) {
-      const double sim_begin = now_s();
+      const double sim_begin = monotonic_time_s();
       if (t >= faults.bus_off_time && !bus->bus_off()) bus->set_bus_off(true);
       Frame in;
       while (drive_endpoint->receive(in, 0.0) == TransportStatus::Ok)
@@ -920,7 +909,7 @@ ArmExecutorResult ArmExecutor::run(const ArmPlan& plan) {
         bad.size = 3;
         drive_endpoint->send(bad);
       }
-      sim_step = now_s() - sim_begin;
+      sim_step = monotonic_time_s() - sim_begin;
       sim_step_sum += sim_step;
     }
 
@@ -950,7 +939,7 @@ ArmExecutorResult ArmExecutor::run(const ArmPlan& plan) {
       }
       log.push_back(pacer.lateness() * 1e6);
       // Host work so far (the row's own last push is not in it).
-      log.push_back(std::max(0.0, now_s() - woke - sim_step) * 1e6);
+      log.push_back(std::max(0.0, monotonic_time_s() - woke - sim_step) * 1e6);
     }
     if (p_.cycle_hook) p_.cycle_hook(cycle);
     pacer.end_cycle(sim_step);

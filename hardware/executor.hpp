@@ -175,19 +175,6 @@ struct CycleTiming {
   double work_mean_us = 0, work_p99_us = 0, work_max_us = 0;
   double spin_mean_us = 0;  // busy-wait per cycle (CPU the spin costs)
 };
-// Copies the loop's timing into an executor result (ArmExecutorResult, PcrExecutorResult: the
-// same field names); the simulated plant's step is given apart (sim_step_mean_us).
-template <typename Result>
-void record_loop_timing(const CycleTiming& timing, double sim_step_mean_us, Result& result) {
-  result.deadline_misses = timing.deadline_misses;
-  result.period_error_p50_us = timing.period_error_p50_us;
-  result.period_error_p99_us = timing.period_error_p99_us;
-  result.period_error_max_us = timing.period_error_max_us;
-  result.overhead_mean_us = timing.work_mean_us;
-  result.overhead_p99_us = timing.work_p99_us;
-  result.spin_mean_us = timing.spin_mean_us;
-  result.sim_step_mean_us = sim_step_mean_us;
-}
 // p50 / p99 / max / mean of a sample (p99: the ceil(0.99 n)-th smallest). Allocates.
 struct Percentiles {
   double p50 = 0, p99 = 0, max = 0, mean = 0;
@@ -236,6 +223,29 @@ class CyclePacer {
   long misses_ = 0;
   double spin_sum_us_ = 0.0;
 };
+
+// Copies what the pacer got from the system (SCHED_FIFO, mlockall, CPU, note) into an executor
+// result (ArmExecutorResult, PcrExecutorResult).
+template <typename Result>
+void record_realtime_state(const CyclePacer& pacer, Result& result) {
+  result.realtime_scheduling = pacer.realtime_scheduling();
+  result.memory_locked = pacer.memory_locked();
+  result.pinned_cpu = pacer.pinned_cpu();
+  result.realtime_note = pacer.note();
+}
+// Copies the loop's timing into an executor result (ArmExecutorResult, PcrExecutorResult: the
+// same field names); the simulated plant's step is given apart (sim_step_mean_us).
+template <typename Result>
+void record_loop_timing(const CycleTiming& timing, double sim_step_mean_us, Result& result) {
+  result.deadline_misses = timing.deadline_misses;
+  result.period_error_p50_us = timing.period_error_p50_us;
+  result.period_error_p99_us = timing.period_error_p99_us;
+  result.period_error_max_us = timing.period_error_max_us;
+  result.overhead_mean_us = timing.work_mean_us;
+  result.overhead_p99_us = timing.work_p99_us;
+  result.spin_mean_us = timing.spin_mean_us;
+  result.sim_step_mean_us = sim_step_mean_us;
+}
 
 struct ArmExecutorParameters {
   ArmLimits limits;

@@ -10,6 +10,7 @@
 #include <filesystem>
 #include <optional>
 
+#include "hardware/can_transport.hpp"
 #include "hardware/candump_log.hpp"
 #include "hardware/executor.hpp"
 #include "hardware/simulated_pcr.hpp"
@@ -201,15 +202,6 @@ const char* reading_name(int reading) {
   return reading >= 0 && reading < 3 ? names[reading] : "?";
 }
 
-double timespec_s(const timespec& ts) {
-  return ts.tv_sec + ts.tv_nsec * 1e-9;
-}
-double now_s() {
-  timespec ts;
-  clock_gettime(CLOCK_MONOTONIC, &ts);
-  return timespec_s(ts);
-}
-
 // The end effector from the encoders (CC forward kinematics), for buses without a tracker.
 class EncoderTracker : public PcrTracker {
  public:
@@ -358,10 +350,7 @@ PcrExecutorResult PcrExecutor::run(const PcrExecutionReference& reference) {
   std::optional<CyclePacer> pacer_storage;
   pacer_storage.emplace(dt, p_.realtime, p_.realtime_options, capacity);
   CyclePacer& pacer = *pacer_storage;
-  result.realtime_scheduling = pacer.realtime_scheduling();
-  result.memory_locked = pacer.memory_locked();
-  result.pinned_cpu = pacer.pinned_cpu();
-  result.realtime_note = pacer.note();
+  record_realtime_state(pacer, result);
 
   // --- loop state (all sized here) ------------------------------------------------------------
   Phase phase = Phase::BringUp;
@@ -412,12 +401,12 @@ PcrExecutorResult PcrExecutor::run(const PcrExecutionReference& reference) {
       if (m.state() == OdriMasterState::Starting || m.state() == OdriMasterState::Running) m.stop();
   };
 
-  pacer.start(now_s() + 2 * dt);
+  pacer.start(monotonic_time_s() + 2 * dt);
   const bool paced = p_.sim.paced || !sim;
   double robot_step_sum = 0.0;
   long cycle = 0;
   bool done = false;
-  const double t_begin = sim ? 0.0 : now_s();
+  const double t_begin = sim ? 0.0 : monotonic_time_s();
   for (OdriMaster& m : masters) m.start(t_begin);
   while (!done) {
     const double woke = pacer.wait(paced);  // period error: taken here, before any work
@@ -628,13 +617,13 @@ PcrExecutorResult PcrExecutor::run(const PcrExecutionReference& reference) {
 
     // Host work up to the send (the log column); the simulated robot's step is the plant, not
     // the executor: timed apart, excluded from the overhead.
-    const double sent = now_s();
+    const double sent = monotonic_time_s();
     const double work = sent - woke;
     // The simulated robot answers within the cycle (lock-step, see the header).
     double robot_step = 0.0;
     if (robot) {
       robot->step(t, dt);
-      robot_step = now_s() - sent;
+      robot_step = monotonic_time_s() - sent;
       robot_step_sum += robot_step;
     }
 

@@ -24,6 +24,7 @@
 #include "problems/robot.hpp"
 #include "solvers/momentum_observer.hpp"
 #include "tests/support/allocation_counter.hpp"
+#include "tests/support/executor_log.hpp"
 
 namespace trajcal::can {
 namespace {
@@ -61,37 +62,9 @@ ArmExecutorParameters parameters(int joints, const std::string& log_name) {
   return p;
 }
 
-struct Log {
-  std::string stop_reason;
-  long rows = 0;
-  long declared_cycles = -1;
-  bool has_end = false;
-  std::vector<std::string> header;
-  std::vector<std::vector<std::string>> cells;
-};
-
+using Log = test::ExecutorLog;
 Log read_log(const std::string& path) {
-  Log log;
-  std::ifstream in(path);
-  EXPECT_TRUE(in) << path;
-  std::string line;
-  while (std::getline(in, line)) {
-    if (line.rfind("# stop_reason: ", 0) == 0) log.stop_reason = line.substr(15);
-    if (line.rfind("# cycles: ", 0) == 0) log.declared_cycles = std::stol(line.substr(10));
-    if (line.rfind("# end: ", 0) == 0) log.has_end = true;
-    if (line.empty() || line[0] == '#') continue;
-    std::vector<std::string> cells;
-    std::stringstream ss(line);
-    std::string cell;
-    while (std::getline(ss, cell, ',')) cells.push_back(cell);
-    if (log.header.empty()) {
-      log.header = cells;
-    } else {
-      ++log.rows;
-      log.cells.push_back(cells);
-    }
-  }
-  return log;
+  return test::read_executor_log(path);
 }
 
 void expect_complete_log(const ArmExecutorResult& r) {

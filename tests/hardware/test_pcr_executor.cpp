@@ -19,6 +19,7 @@
 #include "problems/error.hpp"
 #include "problems/robot.hpp"
 #include "tests/support/allocation_counter.hpp"
+#include "tests/support/executor_log.hpp"
 
 namespace trajcal::can {
 namespace {
@@ -51,46 +52,13 @@ PcrExecutionReference short_line() {
   return r;
 }
 
-struct Log {
-  std::string stop_reason, commander_termination;
-  long rows = 0;
-  long declared_cycles = -1;
-  bool has_end = false;
-  std::vector<std::string> header;
-  std::vector<std::vector<std::string>> cells;
-};
-
+using Log = test::ExecutorLog;
 Log read_log(const std::string& path) {
-  Log log;
-  std::ifstream in(path);
-  EXPECT_TRUE(in) << path;
-  std::string line;
-  while (std::getline(in, line)) {
-    if (line.rfind("# stop_reason: ", 0) == 0) log.stop_reason = line.substr(15);
-    if (line.rfind("# commander_termination: ", 0) == 0)
-      log.commander_termination = line.substr(25);
-    if (line.rfind("# cycles: ", 0) == 0) log.declared_cycles = std::stol(line.substr(10));
-    if (line.rfind("# end: ", 0) == 0) log.has_end = true;
-    if (line.empty() || line[0] == '#') continue;
-    std::vector<std::string> cells;
-    std::stringstream ss(line);
-    std::string cell;
-    while (std::getline(ss, cell, ',')) cells.push_back(cell);
-    if (log.header.empty()) {
-      log.header = cells;
-    } else {
-      ++log.rows;
-      log.cells.push_back(cells);
-    }
-  }
-  return log;
+  return test::read_executor_log(path);
 }
 
 int column(const Log& log, const std::string& name) {
-  for (std::size_t c = 0; c < log.header.size(); ++c)
-    if (log.header[c] == name) return static_cast<int>(c);
-  ADD_FAILURE() << "no column " << name;
-  return 0;
+  return log.column(name);
 }
 
 Log expect_complete_log(const PcrExecutorResult& r) {
@@ -414,7 +382,7 @@ TEST(PcrExecutor, TrackerLostEndsWithTheCommandersCause) {
   EXPECT_NE(r.message.find("tracker lost"), std::string::npos) << r.message;
   EXPECT_EQ(r.final_state, "stopped");
   const Log log = expect_complete_log(r);
-  EXPECT_EQ(log.commander_termination, to_string(PcrTermination::TrackerLost));
+  EXPECT_EQ(log.comments.at("commander_termination"), to_string(PcrTermination::TrackerLost));
 }
 
 TEST(PcrExecutor, BlockedEndEffectorStalls) {
