@@ -11,6 +11,7 @@
 #include <string>
 
 #include "tests/support/cli_process.hpp"
+#include "tests/support/executor_log.hpp"
 
 namespace fs = std::filesystem;
 
@@ -73,19 +74,12 @@ TEST(CliExecute, SimulatedDrivesRunThePlanToTheEndWithACompleteLog) {
   const long cycles = j["cycles"].get<long>();
   EXPECT_GE(cycles, 501);
   // One row per cycle, the reason in the header and at the end.
-  std::ifstream in(log / "execute.csv");
-  ASSERT_TRUE(in.good());
-  std::string line, last;
-  long rows = 0;
-  bool header_reason = false;
-  while (std::getline(in, line)) {
-    if (line.rfind("# stop_reason: finished", 0) == 0) header_reason = true;
-    if (!line.empty() && line[0] != '#' && line.rfind("t,", 0) != 0) ++rows;
-    if (!line.empty()) last = line;
-  }
-  EXPECT_TRUE(header_reason);
-  EXPECT_EQ(rows, cycles);
-  EXPECT_EQ(last, "# end: finished");
+  const trajcal::test::ExecutorLog csv =
+      trajcal::test::read_executor_log((log / "execute.csv").string());
+  EXPECT_EQ(csv.stop_reason, "finished");
+  EXPECT_EQ(csv.rows, cycles);
+  EXPECT_TRUE(csv.has_end);
+  EXPECT_EQ(csv.comments.count("end") ? csv.comments.at("end") : "", "finished");
 }
 
 TEST(CliExecute, BadInputIsOneErrorLineAndExitTwo) {
