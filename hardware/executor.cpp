@@ -399,6 +399,20 @@ double CyclePacer::end_cycle(double excluded) {
   return work;
 }
 
+TransportStatus send_frames(Transport& transport, const Frame* frames, int count,
+                            CandumpWriter* candump, double t) {
+  TransportStatus failure = TransportStatus::Ok;
+  for (int i = 0; i < count; ++i) {
+    const TransportStatus status = transport.send(frames[i]);
+    if (status == TransportStatus::Ok) {
+      if (candump) candump->write(frames[i], static_cast<std::int64_t>(std::llround(t * 1e6)));
+    } else if (status != TransportStatus::WouldBlock && failure == TransportStatus::Ok) {
+      failure = status;
+    }
+  }
+  return failure;
+}
+
 CycleTiming CyclePacer::timing() const {
   CycleTiming t;
   t.cycles = static_cast<long>(late_us_.size());
@@ -870,16 +884,13 @@ ArmExecutorResult ArmExecutor::run(const ArmPlan& plan) {
     // Send.
     master.update(t);
     const int count = master.poll_outgoing(out, 256);
-    for (int i = 0; i < count; ++i) {
-      const TransportStatus ss = transport->send(out[i]);
-      if (ss == TransportStatus::Ok) {
-        if (candump) candump->write(out[i], static_cast<std::int64_t>(std::llround(t * 1e6)));
-      } else if (ss != TransportStatus::WouldBlock) {
-        bus_failed = true;
-        bus_off = bus_off || ss == TransportStatus::BusOff;
-        trigger(StopReason::BusError, ss == TransportStatus::BusOff ? "bus-off" : "transport error",
-                -1, 0);
-      }
+    const TransportStatus ss =
+        send_frames(*transport, out, count, candump ? &*candump : nullptr, t);
+    if (ss != TransportStatus::Ok) {
+      bus_failed = true;
+      bus_off = bus_off || ss == TransportStatus::BusOff;
+      trigger(StopReason::BusError, ss == TransportStatus::BusOff ? "bus-off" : "transport error",
+              -1, 0);
     }
 
     // Simulated drives answer within the cycle (lock-step, see the header). Their step is the

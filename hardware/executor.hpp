@@ -73,6 +73,7 @@
 #include <string>
 #include <vector>
 
+#include "hardware/candump_log.hpp"
 #include "hardware/cia402.hpp"
 #include "hardware/simulated_drives.hpp"
 #include "hardware/virtual_bus.hpp"
@@ -223,6 +224,12 @@ class CyclePacer {
   long misses_ = 0;
   double spin_sum_us_ = 0.0;
 };
+
+// Sends frames[0..count) on the transport, writing each one sent to `candump` (if any) at
+// time t [s]; a full queue (WouldBlock) drops the frame. Returns Ok, or the first failure
+// (BusOff, Closed, Error) — the rest are still tried. Allocation-free.
+TransportStatus send_frames(Transport& transport, const Frame* frames, int count,
+                            CandumpWriter* candump, double t);
 
 // Copies what the pacer got from the system (SCHED_FIFO, mlockall, CPU, note) into an executor
 // result (ArmExecutorResult, PcrExecutorResult).

@@ -602,16 +602,13 @@ PcrExecutorResult PcrExecutor::run(const PcrExecutionReference& reference) {
     for (OdriMaster& m : masters) {
       m.update(t);
       const int count = m.poll_outgoing(out, 64);
-      for (int f = 0; f < count; ++f) {
-        const TransportStatus ss = transport->send(out[f]);
-        if (ss == TransportStatus::Ok) {
-          if (candump) candump->write(out[f], static_cast<std::int64_t>(std::llround(t * 1e6)));
-        } else if (ss != TransportStatus::WouldBlock) {
-          bus_failed = true;
-          bus_off_seen = bus_off_seen || ss == TransportStatus::BusOff;
-          trigger(PcrStopReason::BusError,
-                  ss == TransportStatus::BusOff ? "bus-off" : "transport error", -1, 0);
-        }
+      const TransportStatus ss =
+          send_frames(*transport, out, count, candump ? &*candump : nullptr, t);
+      if (ss != TransportStatus::Ok) {
+        bus_failed = true;
+        bus_off_seen = bus_off_seen || ss == TransportStatus::BusOff;
+        trigger(PcrStopReason::BusError,
+                ss == TransportStatus::BusOff ? "bus-off" : "transport error", -1, 0);
       }
     }
 
