@@ -66,6 +66,7 @@ bench: build
 	$(BUILD_DIR)/benches/bench_collision
 	@if [ -f $(MBM_PROBLEMS) ]; then \
 	  $(MBM) --no-baseline && \
+	  $(MBM) --no-baseline --no-decompose && \
 	  $(MBM) --limit $(MBM_LIMIT) && \
 	  $(MBM) --limit $(MBM_LIMIT) --baseline-range 0.5; \
 	else echo "bench: $(MBM_PROBLEMS) not found; skipping MotionBenchMaker"; fi

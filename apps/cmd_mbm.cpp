@@ -36,6 +36,7 @@ struct MbmOptions {
   double resolution = PlannerParams{}.resolution;
   double restart_after = PlannerParams{}.restart_after;
   bool exact_neighbors = PlannerParams{}.exact_neighbors;
+  bool decompose = PlannerParams{}.decompose;
   int shortcut_iterations = PlannerParams{}.shortcut_iterations;
   double verify_clearance = PlannerParams{}.verify_clearance;
   bool baseline = true;
@@ -189,6 +190,7 @@ int run_mbm(const MbmOptions& o) {
   params.resolution = o.resolution;
   params.restart_after = o.restart_after;
   params.exact_neighbors = o.exact_neighbors;
+  params.decompose = o.decompose;
   params.shortcut_iterations = o.shortcut_iterations;
   params.verify_clearance = o.verify_clearance;
   BaselineParams bparams;
@@ -199,6 +201,7 @@ int run_mbm(const MbmOptions& o) {
   int invalid = 0;
   std::vector<double> speedups, speedups_both;
   int baseline_paths = 0, baseline_paths_colliding = 0;
+  int solved_by_chains = 0;  // PlannerParams::decompose
   nlohmann::json per_problem = nlohmann::json::array();
   const auto t_start = std::chrono::steady_clock::now();
   auto last_report = t_start;
@@ -231,6 +234,7 @@ int run_mbm(const MbmOptions& o) {
     ours.states += r.collisions.states;
     if (r.status == PlanStatus::Solved) {
       ++ours.solved;
+      if (r.strategy != "whole group") ++solved_by_chains;
       ours.times_ms.push_back(our_ms);
       ours.length_sum += r.path_length;
     }
@@ -244,6 +248,7 @@ int run_mbm(const MbmOptions& o) {
     row["waypoints"] = r.path.size();
     row["replans"] = r.replans;
     row["repairs"] = r.repairs;
+    row["strategy"] = r.strategy;
     if (o.baseline) {
       const BaselineResult b = plan_moveit_style(cm, planner.group(), base_q, start, goal, bparams);
       ++base.total;
@@ -285,7 +290,9 @@ int run_mbm(const MbmOptions& o) {
   out["invalid"] = invalid;
   out["time_limit_s"] = o.time_limit;
   out["planner"] = o.planner;
+  out["decompose"] = o.decompose;
   out["ours"] = ours.to_json();
+  out["ours"]["solved_arm_by_arm"] = solved_by_chains;
   out["ours"]["verification"] =
       "every returned path verified by conservative advancement: the continuous motion keeps "
       "a clearance > " +
@@ -318,7 +325,9 @@ int run_mbm(const MbmOptions& o) {
                 s["mean_ms"].get<double>(), s["p95_ms"].get<double>(),
                 s["states_checked_per_problem"].get<double>());
   };
-  line("ours (" + o.planner + ", range " + format_number(o.range, 3) + ")", out["ours"]);
+  line("ours (" + o.planner + ", range " + format_number(o.range, 3) +
+           (o.decompose ? ", arm by arm" : ", whole group") + ")",
+       out["ours"]);
   if (o.baseline) {
     line("baseline (MoveIt-style OMPL+FCL)", out["baseline"]);
     std::printf("\n  speedup, median over problems (unsolved at the time limit): %.1fx\n",
@@ -328,6 +337,11 @@ int run_mbm(const MbmOptions& o) {
     std::printf("  baseline paths failing our continuous verification: %d of %d\n",
                 baseline_paths_colliding, baseline_paths);
   }
+  if (o.decompose)
+    std::printf(
+        "  ours: %d of %d solved arm by arm (the rest as one group; --no-decompose: "
+        "whole group only)\n",
+        solved_by_chains, ours.solved);
   std::printf("  ours: %s\n", out["ours"]["verification"].get<std::string>().c_str());
   return 0;
 }
@@ -359,6 +373,9 @@ Runner register_mbm(CLI::App& app) {
       ->capture_default_str();
   cmd->add_flag("--exact-neighbors", o->exact_neighbors,
                 "RRTConnect: exact nearest neighbours (default: square-root approximate)");
+  cmd->add_flag("!--no-decompose", o->decompose,
+                "search the whole group only (default: arm by arm first, the whole group when "
+                "that fails; PlannerParams::decompose)");
   cmd->add_option("--shortcut-iterations", o->shortcut_iterations,
                   "random shortcut attempts after the vertex reduction")
       ->capture_default_str();

@@ -304,6 +304,49 @@ class Motion final : public ob::MotionValidator {
   mutable Eigen::VectorXd a_, b_, q_;
 };
 
+// The group's joints split into chains no joint of which moves a body of another (the two arms
+// of a dual-arm robot): union of joints where one's body is an ancestor of the other's. One
+// chain (a single arm, or joints the model does not place) when it does not split.
+std::vector<std::vector<int>> independent_chains(const CollisionModel& cm,
+                                                 const PlanningGroup& group) {
+  const int n = group.size();
+  const auto& bodies = cm.bodies();
+  std::vector<std::vector<int>> bodies_of(n);
+  for (int i = 0; i < n; ++i)
+    for (size_t b = 1; b < bodies.size(); ++b)
+      if (bodies[b].q_index == group.q_indices[i]) bodies_of[i].push_back(static_cast<int>(b));
+  std::vector<int> label(n);
+  for (int i = 0; i < n; ++i) {
+    if (bodies_of[i].empty()) return {};  // a joint that moves no body: do not split
+    label[i] = i;
+  }
+  const auto coupled = [&](int i, int k) {
+    for (int a : bodies_of[i])
+      for (int b : bodies_of[k])
+        if (cm.is_ancestor_body(a, b) || cm.is_ancestor_body(b, a)) return true;
+    return false;
+  };
+  for (bool changed = true; changed;) {
+    changed = false;
+    for (int i = 0; i < n; ++i)
+      for (int k = i + 1; k < n; ++k)
+        if (label[i] != label[k] && coupled(i, k)) {
+          const int from = std::max(label[i], label[k]), to = std::min(label[i], label[k]);
+          for (int& l : label)
+            if (l == from) l = to;
+          changed = true;
+        }
+  }
+  std::vector<std::vector<int>> chains;
+  for (int i = 0; i < n; ++i) {
+    if (label[i] != i) continue;
+    chains.emplace_back();
+    for (int k = 0; k < n; ++k)
+      if (label[k] == i) chains.back().push_back(k);
+  }
+  return chains;
+}
+
 }  // namespace
 
 MotionPlanner::MotionPlanner(std::shared_ptr<const CollisionModel> model, PlanningGroup group,
@@ -331,6 +374,7 @@ MotionPlanner::MotionPlanner(std::shared_ptr<const CollisionModel> model, Planni
   ompl_->si->setStateValidityChecker(std::make_shared<Validity>(ompl_->si, *this, n));
   ompl_->si->setMotionValidator(std::make_shared<Motion>(ompl_->si, *this, ompl_->resolution, n));
   ompl_->si->setup();
+  chains_ = independent_chains(*model_, group_);
 }
 
 MotionPlanner::~MotionPlanner() = default;
@@ -526,13 +570,17 @@ PlanResult MotionPlanner::plan(const Eigen::VectorXd& start,
   const int n = group_.size();
   const CollisionCounters counters0 = checker_.counters();
   const long long motions0 = motion_checks_;
+  CollisionCounters chain_counters;  // of the chain planners (PlannerParams::decompose)
+  long long chain_motion_checks = 0;
   const auto finish = [&](PlanStatus status, std::string message) {
     result.status = status;
     result.message = std::move(message);
     const CollisionCounters& c = checker_.counters();
-    result.collisions = {c.states - counters0.states, c.narrow - counters0.narrow,
-                         c.fcl_calls - counters0.fcl_calls, c.colliding - counters0.colliding};
-    result.motion_checks = motion_checks_ - motions0;
+    result.collisions = {c.states - counters0.states + chain_counters.states,
+                         c.narrow - counters0.narrow + chain_counters.narrow,
+                         c.fcl_calls - counters0.fcl_calls + chain_counters.fcl_calls,
+                         c.colliding - counters0.colliding + chain_counters.colliding};
+    result.motion_checks = motion_checks_ - motions0 + chain_motion_checks;
     return result;
   };
   const auto check_size = [&](const Eigen::VectorXd& q, const std::string& what) {
@@ -595,11 +643,31 @@ PlanResult MotionPlanner::plan(const Eigen::VectorXd& start,
     result.replans = attempt;
     std::vector<Eigen::VectorXd> raw;
     int reached = -1;
-    const Clock::time_point t0 = Clock::now();
-    const double budget = params.time_limit - seconds_since(t_begin);
-    const bool found = budget > 0.0 && search(start, usable, params, planner_name, budget,
-                                              resolution, raw, reached, result.restarts);
-    result.planning_time_s += seconds_since(t0);
+    bool found = false;
+    if (attempt == 0 && params.decompose && chains_.size() >= 2) {
+      // A straight line to a goal is taken by search() below; only then chain by chain.
+      bool straight = false;
+      const Clock::time_point t0 = Clock::now();
+      for (size_t g = 0; g < usable.size() && !straight; ++g)
+        straight = motion_valid(start, usable[g], resolution) &&
+                   verify_memoized(start, usable[g], params.verify_clearance);
+      result.planning_time_s += seconds_since(t0);
+      const double budget = params.decompose_time_fraction * params.time_limit;
+      for (size_t g = 0; g < usable.size() && !straight && !found; ++g) {
+        const double left = budget - seconds_since(t_begin);
+        if (left <= 0.0) break;
+        found = plan_by_chains(start, usable[g], params, left, raw, result, chain_counters,
+                               chain_motion_checks);
+        if (found) reached = static_cast<int>(g);
+      }
+    }
+    if (!found) {
+      const Clock::time_point t0 = Clock::now();
+      const double budget = params.time_limit - seconds_since(t_begin);
+      found = budget > 0.0 && search(start, usable, params, planner_name, budget, resolution, raw,
+                                     reached, result.restarts);
+      result.planning_time_s += seconds_since(t0);
+    }
     if (!found)
       return finish(PlanStatus::NoSolution, "no path found by " + planner_name + " within " +
                                                 std::to_string(params.time_limit) + " s");
@@ -651,6 +719,85 @@ PlanResult MotionPlanner::plan(const Eigen::VectorXd& start,
                 "every path found collided under the continuous verification (resolution down "
                 "to " +
                     std::to_string(resolution * 4.0) + " rad)");
+}
+
+bool MotionPlanner::plan_by_chains(const Eigen::VectorXd& start, const Eigen::VectorXd& goal,
+                                   const PlannerParams& params, double budget,
+                                   std::vector<Eigen::VectorXd>& raw, PlanResult& result,
+                                   CollisionCounters& chain_counters,
+                                   long long& chain_motion_checks) {
+  const int m = static_cast<int>(chains_.size());
+  if (chain_planners_.empty())
+    for (const auto& chain : chains_) {
+      std::vector<std::string> names;
+      for (int i : chain) names.push_back(group_.joint_names[i]);
+      chain_planners_.push_back(std::make_unique<MotionPlanner>(
+          model_, make_group(model_->model(), group_.name + ":" + names.front(), names), base_));
+    }
+  const Clock::time_point t0 = Clock::now();
+  std::vector<int> order(m);
+  for (int c = 0; c < m; ++c) order[c] = c;
+  for (int attempt = 0; attempt < 2; ++attempt) {  // the chains in order, then reversed
+    if (attempt == 1) std::reverse(order.begin(), order.end());
+    const double attempt_end = seconds_since(t0) + (budget - seconds_since(t0)) / (2 - attempt);
+    std::vector<Eigen::VectorXd> path{start};
+    std::vector<VerifiedSegment> segments;
+    Eigen::VectorXd current = start;
+    std::string names;
+    bool ok = true;
+    for (int c : order) {
+      const std::vector<int>& chain = chains_[c];
+      const int k = static_cast<int>(chain.size());
+      Eigen::VectorXd from(k), to(k);
+      for (int i = 0; i < k; ++i) {
+        from[i] = current[chain[i]];
+        to[i] = goal[chain[i]];
+      }
+      if (from == to) continue;
+      const double left = attempt_end - seconds_since(t0);
+      if (left <= 0.0) {
+        ok = false;
+        break;
+      }
+      MotionPlanner& planner = *chain_planners_[c];
+      Eigen::VectorXd held = base_;
+      group_.insert(current, held);
+      planner.set_base(held);
+      PlannerParams p = params;
+      p.decompose = false;
+      p.time_limit = left;
+      p.shortcut_iterations = 0;  // the joined path is shortcut in the whole group
+      p.seed = params.seed * 1000003 + static_cast<unsigned long>(attempt * m + c + 1);
+      const PlanResult r = planner.plan(from, {to}, p);
+      result.planning_time_s += r.planning_time_s;
+      result.simplification_time_s += r.simplification_time_s;
+      result.verification_time_s += r.verification_time_s;
+      result.restarts += r.restarts;
+      chain_counters.states += r.collisions.states;
+      chain_counters.narrow += r.collisions.narrow;
+      chain_counters.fcl_calls += r.collisions.fcl_calls;
+      chain_counters.colliding += r.collisions.colliding;
+      chain_motion_checks += r.motion_checks;
+      if (r.status != PlanStatus::Solved) {
+        ok = false;
+        break;
+      }
+      // The chain's segments with the other chains held are whole-group segments, verified by
+      // the chain planner with the same clearance: the whole-group memo takes them as they are.
+      for (size_t w = 1; w < r.path.size(); ++w) {
+        for (int i = 0; i < k; ++i) current[chain[i]] = r.path[w][i];
+        segments.push_back({path.back(), current, params.verify_clearance, r.min_clearance, true});
+        path.push_back(current);
+      }
+      names += (names.empty() ? "" : ", ") + group_.joint_names[chain.front()];
+    }
+    if (!ok) continue;
+    verified_.insert(verified_.end(), segments.begin(), segments.end());
+    raw = std::move(path);
+    result.strategy = "chain by chain: " + names;
+    return true;
+  }
+  return false;
 }
 
 bool MotionPlanner::search(const Eigen::VectorXd& start, const std::vector<Eigen::VectorXd>& goals,

@@ -67,6 +67,14 @@ struct PlannerParams {
   double simplify_time_limit = 0.5;  // s
   double verify_clearance = 1e-4;    // m: d_min of the verification (header comment)
   int max_replans = 2;               // when verification fails: replan with resolution / 4
+  // Arm by arm first: when the group splits into independent chains (two arms: no joint of one
+  // moves a link of the other), plan one chain at a time with the others held still (each a
+  // search in 7-D instead of 14-D), join the pieces and shortcut the joined path in the whole
+  // group, which turns the sequential moves into simultaneous ones where the scene allows. Up
+  // to `decompose_time_fraction` of the time limit goes to this (both chain orders); the whole
+  // group is searched with what is left when it fails. false: whole group only.
+  bool decompose = true;
+  double decompose_time_fraction = 0.5;
 };
 
 enum class PlanStatus { Solved, NoSolution, InvalidStart, InvalidGoal, Error };
@@ -83,7 +91,10 @@ struct PlanResult {
   int goal_index = -1;         // which goal was reached
   int replans = 0;
   int restarts = 0;  // planner runs (1 without restarts)
-  int repairs = 0;   // segments that failed verification and were replanned locally
+  // "whole group", or "chain by chain: A, B" (PlannerParams::decompose; the chains by their
+  // first joint, in the order they moved before shortcutting).
+  std::string strategy = "whole group";
+  int repairs = 0;  // segments that failed verification and were replanned locally
   long long motion_checks = 0;
   CollisionCounters collisions;  // during this plan() only
 };
@@ -121,6 +132,14 @@ class MotionPlanner {
   std::vector<Eigen::VectorXd> shortcut(std::vector<Eigen::VectorXd> path,
                                         const PlannerParams& params, double resolution);
   Eigen::VectorXd& full(const Eigen::VectorXd& group_q);
+  // Arm by arm (PlannerParams::decompose): true with `raw` a whole-group path of verified
+  // segments; adds the chains' times and counters to `result`.
+  bool plan_by_chains(const Eigen::VectorXd& start, const Eigen::VectorXd& goal,
+                      const PlannerParams& params, double budget, std::vector<Eigen::VectorXd>& raw,
+                      PlanResult& result, CollisionCounters& chain_counters,
+                      long long& chain_motion_checks);
+  std::vector<std::vector<int>> chains_;  // group indices of the independent chains
+  std::vector<std::unique_ptr<MotionPlanner>> chain_planners_;  // made on first use
   // verify_segment with a per-plan() memo: shortcutting verifies most of the final segments
   // already, and its second greedy pass retries the same pairs.
   bool verify_memoized(const Eigen::VectorXd& a, const Eigen::VectorXd& b, double min_distance,

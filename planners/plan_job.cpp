@@ -132,6 +132,8 @@ const std::vector<FieldSpec>& planner_fields() {
                                            {"restart_after", FieldType::Number},
                                            {"optimize", FieldType::Bool},
                                            {"exact_neighbors", FieldType::Bool},
+                                           {"decompose", FieldType::Bool},
+                                           {"decompose_time_fraction", FieldType::Number},
                                            {"shortcut_iterations", FieldType::Integer},
                                            {"simplify_time_limit", FieldType::Number},
                                            {"verify_clearance", FieldType::Number},
@@ -206,6 +208,11 @@ std::string set_planner_field(PlannerParams& p, const std::string& key, const Fi
     p.optimize = v.flag;
   } else if (key == "exact_neighbors") {
     p.exact_neighbors = v.flag;
+  } else if (key == "decompose") {
+    p.decompose = v.flag;
+  } else if (key == "decompose_time_fraction") {
+    if (!(x >= 0 && x <= 1)) return "must be in 0..1";
+    p.decompose_time_fraction = x;
   } else if (key == "shortcut_iterations") {
     if (x < 0) return "must be >= 0";
     p.shortcut_iterations = static_cast<int>(x);
@@ -1280,6 +1287,7 @@ PlanJobReport run_plan_job(const PlanJob& job, const std::string& out_dir, PlanJ
   j["waypoints"] = 0;
   j["samples"] = 0;
   j["restarts"] = 0;
+  j["strategy"] = nullptr;  // MotionPlanner's: "whole group" or "chain by chain: ..."
   j["goal_index"] = -1;
   j["goals"] = job.coordinated ? 0 : static_cast<int>(job.goals.size());
   j["goal_states"] = 0;
@@ -1482,6 +1490,7 @@ PlanJobReport run_plan_job(const PlanJob& job, const std::string& out_dir, PlanJ
         j["verification_time_s"] = r.verification_time_s;
         j["restarts"] = r.restarts;
         j["replans"] = r.replans;
+        j["strategy"] = r.strategy;
         j["raw_waypoints"] = r.raw_waypoints;
         j["motion_checks"] = r.motion_checks;
         if (r.goal_index >= 0) {

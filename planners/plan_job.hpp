@@ -20,6 +20,7 @@
 //                 steps: 20, ik_timeout_ms: 20}
 //   planner: {name: RRTConnect, time_limit: 1.0, range: 0.5, resolution: 0.1, seed: 1,
 //             restart_after: 0.08, optimize: false, exact_neighbors: false,
+//             decompose: true, decompose_time_fraction: 0.5,
 //             shortcut_iterations: 50,
 //             simplify_time_limit: 0.5, verify_clearance: 1e-4, max_replans: 2}
 //   smoothing: {enabled: true, velocity_scale: 0.5, acceleration: 2.0, jerk: 20.0,

@@ -240,6 +240,26 @@ TEST(CliMbm, RunsShippedProblemsBesideTheBaselineAndPrintsOneJsonObject) {
   EXPECT_TRUE(j.contains("speedup_median"));
   EXPECT_EQ(j["problems"].get<int>(), 2);
   EXPECT_EQ(j["per_problem"].size(), 2u);
+  EXPECT_TRUE(j["decompose"].get<bool>());
+  EXPECT_LE(j["ours"]["solved_arm_by_arm"].get<int>(), j["ours"]["solved"].get<int>());
+  for (const auto& row : j["per_problem"]) {
+    if (row.contains("ours_ms")) {
+      EXPECT_TRUE(row.contains("strategy")) << row.dump();
+    }
+  }
+  // --no-decompose: the whole group only.
+  const Result whole =
+      run("mbm --robot " + *urdf + " --srdf " + *srdf + " " + *archive +
+          " --set easy --limit 1 --time-limit 0.5 --no-baseline --no-decompose --json");
+  ASSERT_EQ(whole.code, 0) << whole.err;
+  const auto w = nlohmann::json::parse(whole.out);
+  EXPECT_FALSE(w["decompose"].get<bool>());
+  EXPECT_EQ(w["ours"]["solved_arm_by_arm"].get<int>(), 0);
+  for (const auto& row : w["per_problem"]) {
+    if (row.contains("strategy")) {
+      EXPECT_EQ(row["strategy"], "whole group");
+    }
+  }
 }
 
 TEST(CliMbm, BadInputExitsTwoWithOneLine) {

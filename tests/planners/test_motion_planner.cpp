@@ -92,6 +92,104 @@ TEST(MotionPlanner, DetoursAroundAnObstacleOnTheStraightLine) {
   EXPECT_GT(r.collisions.states, 0);
 }
 
+std::vector<std::string> both_arm_joints() {
+  std::vector<std::string> j = left_arm_joints();
+  for (int i = 1; i <= 7; ++i) j.push_back("right_joint" + std::to_string(i));
+  return j;
+}
+
+bool starts_with(const std::string& s, const std::string& prefix) {
+  return s.compare(0, prefix.size(), prefix) == 0;
+}
+
+TEST(MotionPlanner, PlansTwoIndependentArmsOneAtATimeUnlessAskedNotTo) {
+  MedarmCase c;
+  auto planner = c.planner(both_arm_joints());
+  const Eigen::VectorXd start = planner->group().extract(c.start_full);
+  const Eigen::VectorXd goal = planner->group().extract(c.goal_full);
+  ASSERT_FALSE(planner->motion_valid(start, goal, 0.01)) << "the test obstacle must block the line";
+  PlannerParams params;
+  params.time_limit = 5.0;
+  const PlanResult r = planner->plan(start, {goal}, params);
+  ASSERT_EQ(r.status, PlanStatus::Solved) << r.message;
+  EXPECT_TRUE(starts_with(r.strategy, "chain by chain: ")) << r.strategy;
+  EXPECT_NE(r.strategy.find("left_joint1"), std::string::npos) << r.strategy;
+  EXPECT_NE(r.strategy.find("right_joint1"), std::string::npos) << r.strategy;
+  EXPECT_TRUE(r.path.front().isApprox(start));
+  EXPECT_TRUE(r.path.back().isApprox(goal));
+  EXPECT_TRUE(dense_path_free(*planner, r.path));
+  for (size_t k = 1; k < r.path.size(); ++k)
+    EXPECT_TRUE(planner->verify_segment(r.path[k - 1], r.path[k], params.verify_clearance));
+  EXPECT_GT(r.min_clearance, params.verify_clearance);
+  EXPECT_GT(r.collisions.states, 0);  // the chain planners' checks are counted too
+  EXPECT_GT(r.motion_checks, 0);
+
+  params.decompose = false;
+  const PlanResult whole = planner->plan(start, {goal}, params);
+  ASSERT_EQ(whole.status, PlanStatus::Solved) << whole.message;
+  EXPECT_EQ(whole.strategy, "whole group");
+  EXPECT_TRUE(dense_path_free(*planner, whole.path));
+
+  // One arm is one chain: nothing to split.
+  auto left = c.planner();
+  const PlanResult one = left->plan(left->group().extract(c.start_full),
+                                    {left->group().extract(c.goal_full)}, PlannerParams{});
+  ASSERT_EQ(one.status, PlanStatus::Solved) << one.message;
+  EXPECT_EQ(one.strategy, "whole group");
+}
+
+// Start and goal where neither arm can go first (each arm's goal collides with the other arm
+// at its start): the arm-by-arm attempt fails in both orders and the whole group is searched.
+TEST(MotionPlanner, FallsBackToTheWholeGroupWhenNeitherArmCanMoveFirst) {
+  MedarmCase c;
+  c.scene.objects.clear();
+  auto free_planner = c.planner(both_arm_joints());
+  const PlanningGroup& group = free_planner->group();
+  const int n = group.size();
+  std::mt19937_64 rng(7);
+  Eigen::VectorXd start(n), goal(n);
+  const auto sample = [&](Eigen::VectorXd& q) {
+    for (int i = 0; i < n; ++i)
+      q[i] = std::uniform_real_distribution<double>(group.lower[i], group.upper[i])(rng);
+  };
+  const auto mixed = [&](const Eigen::VectorXd& left_from, const Eigen::VectorXd& right_from) {
+    Eigen::VectorXd q = right_from;
+    q.head(7) = left_from.head(7);
+    return q;
+  };
+  bool found = false;
+  for (int trial = 0; trial < 200000 && !found; ++trial) {
+    sample(start);
+    sample(goal);
+    found = free_planner->valid(start) && free_planner->valid(goal) &&
+            !free_planner->valid(mixed(goal, start)) && !free_planner->valid(mixed(start, goal)) &&
+            free_planner->motion_valid(start, goal, 0.01);
+  }
+  ASSERT_TRUE(found) << "no start/goal pair where neither arm can move first";
+  // A ball on the straight line (at the left tool halfway), so a search is needed.
+  Eigen::VectorXd mid_full = c.start_full;
+  group.insert(0.5 * (start + goal), mid_full);
+  KinematicsData kin(*c.robot.model);
+  forward_kinematics(*c.robot.model, kin, mid_full);
+  SceneShape ball;
+  ball.type = GeometryType::Sphere;
+  ball.radius = 0.03;
+  ball.pose.translation() =
+      frame_pose(*c.robot.model, kin, c.robot.model->frame("left_tool")).translation();
+  c.scene.objects = {{"ball", {ball}}};
+  auto planner = c.planner(both_arm_joints());
+  if (!planner->valid(start) || !planner->valid(goal))
+    GTEST_SKIP() << "the ball touches the start or goal of the sampled pair";
+  ASSERT_FALSE(planner->motion_valid(start, goal, 0.01));
+  PlannerParams params;
+  params.time_limit = 10.0;
+  const PlanResult r = planner->plan(start, {goal}, params);
+  ASSERT_EQ(r.status, PlanStatus::Solved) << r.message;
+  EXPECT_EQ(r.strategy, "whole group");
+  EXPECT_TRUE(dense_path_free(*planner, r.path));
+  EXPECT_TRUE(r.path.back().isApprox(goal));
+}
+
 TEST(MotionPlanner, EveryNamedPlannerSolvesIt) {
   MedarmCase c;
   auto planner = c.planner();

@@ -233,6 +233,10 @@ TEST(PlanJob, MalformedJobsNameFileLineAndField) {
       {"start: ready\ngoal: home\nplanner: {name: RRTConect}\n",
        "planner.name unknown planner 'RRTConect'"},
       {"start: ready\ngoal: home\nplanner: {seed: 1.5}\n", "planner.seed must be an integer"},
+      {"start: ready\ngoal: home\nplanner: {decompose: maybe}\n",
+       "planner.decompose must be true or false"},
+      {"start: ready\ngoal: home\nplanner: {decompose_time_fraction: 2}\n",
+       "planner.decompose_time_fraction must be in 0..1"},
       {"start: ready\ngoal: home\nsmoothing: {foo: 1}\n", "unknown key 'foo' in smoothing"},
       {"start: ready\ngoal: home\nsmoothing: {enabled: maybe}\n",
        "smoothing.enabled must be true or false"},
@@ -309,7 +313,7 @@ TEST(PlanJob, FeasibleSceneIsSolvedVerifiedAndSmoothed) {
   for (const char* key :
        {"name", "robot", "joints", "planner", "planning_time_s", "simplification_time_s",
         "verification_time_s", "smoothing_time_s", "ik_time_s", "path_length", "waypoints",
-        "min_clearance_m", "duration_s", "collision_checks", "goal_index", "restarts"})
+        "min_clearance_m", "duration_s", "collision_checks", "goal_index", "restarts", "strategy"})
     EXPECT_TRUE(written.contains(key)) << key;
 
   // The same with pairwise sample verification.
