@@ -201,7 +201,8 @@ int run_mbm(const MbmOptions& o) {
   int invalid = 0;
   std::vector<double> speedups, speedups_both;
   int baseline_paths = 0, baseline_paths_colliding = 0;
-  int solved_by_chains = 0;  // PlannerParams::decompose
+  int solved_by_chains = 0;   // PlannerParams::decompose
+  int lowered_clearance = 0;  // start or goal closer than --verify-clearance (PlanResult)
   nlohmann::json per_problem = nlohmann::json::array();
   const auto t_start = std::chrono::steady_clock::now();
   auto last_report = t_start;
@@ -239,6 +240,17 @@ int run_mbm(const MbmOptions& o) {
       ours.length_sum += r.path_length;
     }
     row["ours_ms"] = our_ms;
+    if (r.verify_clearance < o.verify_clearance) {
+      row["verify_clearance_m"] = r.verify_clearance;
+      ++lowered_clearance;
+    }
+    if (r.status != PlanStatus::Solved) {
+      row["message"] = r.message;
+      Eigen::VectorXd goal_q = base_q;
+      planner.group().insert(goal, goal_q);
+      row["start_clearance_m"] = planner.checker().clearance(base_q);
+      row["goal_clearance_m"] = planner.checker().clearance(goal_q);
+    }
     row["ours_search_ms"] = 1e3 * r.planning_time_s;
     row["ours_simplify_ms"] = 1e3 * r.simplification_time_s;
     row["ours_verify_ms"] = 1e3 * r.verification_time_s;
@@ -249,6 +261,7 @@ int run_mbm(const MbmOptions& o) {
     row["replans"] = r.replans;
     row["repairs"] = r.repairs;
     row["strategy"] = r.strategy;
+    if (r.status == PlanStatus::Solved) row["path_length"] = r.path_length;
     if (o.baseline) {
       const BaselineResult b = plan_moveit_style(cm, planner.group(), base_q, start, goal, bparams);
       ++base.total;
@@ -293,10 +306,13 @@ int run_mbm(const MbmOptions& o) {
   out["decompose"] = o.decompose;
   out["ours"] = ours.to_json();
   out["ours"]["solved_arm_by_arm"] = solved_by_chains;
+  out["ours"]["verified_with_lower_clearance"] = lowered_clearance;
   out["ours"]["verification"] =
       "every returned path verified by conservative advancement: the continuous motion keeps "
       "a clearance > " +
-      format_number(o.verify_clearance * 1e3, 3) + " mm";
+      format_number(o.verify_clearance * 1e3, 3) +
+      " mm (half the start's or goal's own clearance where that is smaller: " +
+      std::to_string(lowered_clearance) + " problems)";
   if (o.baseline) {
     out["baseline"] = base.to_json();
     out["baseline"]["description"] =

@@ -375,6 +375,21 @@ MotionPlanner::MotionPlanner(std::shared_ptr<const CollisionModel> model, Planni
   ompl_->si->setMotionValidator(std::make_shared<Motion>(ompl_->si, *this, ompl_->resolution, n));
   ompl_->si->setup();
   chains_ = independent_chains(*model_, group_);
+  // Body pairs whose bodies hang from two different chains.
+  if (chains_.size() >= 2) {
+    const auto& bodies = model_->bodies();
+    std::vector<int> chain_of(bodies.size(), -1);
+    for (size_t c = 0; c < chains_.size(); ++c)
+      for (int i : chains_[c])
+        for (size_t j = 1; j < bodies.size(); ++j)
+          if (bodies[j].q_index == group_.q_indices[i])
+            for (size_t b = 1; b < bodies.size(); ++b)
+              if (model_->is_ancestor_body(static_cast<int>(j), static_cast<int>(b)))
+                chain_of[b] = static_cast<int>(c);
+    for (const auto& bp : model_->body_pairs())
+      inter_chain_pairs_.push_back(chain_of[bp.a] >= 0 && chain_of[bp.b] >= 0 &&
+                                   chain_of[bp.a] != chain_of[bp.b]);
+  }
 }
 
 MotionPlanner::~MotionPlanner() = default;
@@ -416,7 +431,8 @@ bool MotionPlanner::motion_valid(const Eigen::VectorXd& a, const Eigen::VectorXd
 }
 
 bool MotionPlanner::verify_segment(const Eigen::VectorXd& a, const Eigen::VectorXd& b,
-                                   double min_distance, double* min_clearance) {
+                                   double min_distance, double* min_clearance,
+                                   const std::vector<char>* pairs_only) {
   const CollisionModel& cm = *model_;
   const auto& bodies = cm.bodies();
   const auto& motions = cm.model().motions();
@@ -463,8 +479,13 @@ bool MotionPlanner::verify_segment(const Eigen::VectorXd& a, const Eigen::Vector
   // at t_i guarantees no contact (margin d_min / 2) up to t_i + (d - d_min/2) / speed, so only
   // the items whose horizon is reached are measured again; the step goes to the nearest
   // horizon. Same guarantee as advancing every item together, far fewer distance queries.
-  world_horizon_.assign(nb, -1.0);
+  // pairs_only: the world and the other pairs are known clear along this motion (never measured).
+  constexpr double never = std::numeric_limits<double>::infinity();
+  world_horizon_.assign(nb, pairs_only ? never : -1.0);
   pair_horizon_.assign(body_pairs.size(), -1.0);
+  if (pairs_only)
+    for (size_t k = 0; k < body_pairs.size(); ++k)
+      if (!(*pairs_only)[k]) pair_horizon_[k] = never;
   world_needed_.assign(nb, 0);
   pair_needed_.assign(body_pairs.size(), 0);
   constexpr double inf = std::numeric_limits<double>::infinity();
@@ -473,8 +494,9 @@ bool MotionPlanner::verify_segment(const Eigen::VectorXd& a, const Eigen::Vector
     for (int i = 0; i < group_.size(); ++i) q[group_.q_indices[i]] = a[i] + t * (b[i] - a[i]);
     const bool last = t >= 1.0;  // the end state: every item measured
     for (size_t body = 1; body < nb; ++body)
-      world_needed_[body] = last || world_horizon_[body] <= t;
-    for (size_t k = 0; k < body_pairs.size(); ++k) pair_needed_[k] = last || pair_horizon_[k] <= t;
+      world_needed_[body] = (last && !pairs_only) || world_horizon_[body] <= t;
+    for (size_t k = 0; k < body_pairs.size(); ++k)
+      pair_needed_[k] = (last && (!pairs_only || (*pairs_only)[k])) || pair_horizon_[k] <= t;
     checker_.body_distances(q, kExactBelow, world_distance_, pair_distance_, &world_needed_,
                             &pair_needed_);
     const auto advance = [&](double distance, double speed, double& horizon) {
@@ -565,7 +587,8 @@ std::vector<Eigen::VectorXd> MotionPlanner::shortcut(std::vector<Eigen::VectorXd
 
 PlanResult MotionPlanner::plan(const Eigen::VectorXd& start,
                                const std::vector<Eigen::VectorXd>& goals,
-                               const PlannerParams& params) {
+                               const PlannerParams& requested) {
+  PlannerParams params = requested;  // verify_clearance may be lowered below
   PlanResult result;
   const int n = group_.size();
   const CollisionCounters counters0 = checker_.counters();
@@ -633,6 +656,30 @@ PlanResult MotionPlanner::plan(const Eigen::VectorXd& start,
     return finish(PlanStatus::InvalidGoal, goals.size() == 1
                                                ? goal_problem
                                                : "every goal is invalid; last: " + goal_problem);
+
+  // The verification proves a clearance above d_min along the whole motion, so d_min cannot
+  // exceed the start's or the goal's own clearance. Goals that close are dropped while farther
+  // ones remain; otherwise d_min becomes half the larger of them (and of the start's): the path
+  // is still proven collision-free, with the margin the end states allow.
+  {
+    const double d_min = params.verify_clearance;
+    std::vector<int> far_goals;
+    double closest_start = checker_.clearance(full(start)), best_close = 0.0;
+    for (int g : valid_goals) {
+      const double c = checker_.clearance(full(goals[g]));
+      if (c > d_min)
+        far_goals.push_back(g);
+      else
+        best_close = std::max(best_close, c);
+    }
+    if (far_goals.empty())
+      params.verify_clearance = 0.5 * best_close;
+    else
+      valid_goals = far_goals;
+    if (!(closest_start > d_min))
+      params.verify_clearance = std::min(params.verify_clearance, 0.5 * closest_start);
+  }
+  result.verify_clearance = params.verify_clearance;
 
   const std::string planner_name = canonical_planner_name(params.planner);
   std::vector<Eigen::VectorXd> usable;
@@ -742,6 +789,7 @@ bool MotionPlanner::plan_by_chains(const Eigen::VectorXd& start, const Eigen::Ve
     const double attempt_end = seconds_since(t0) + (budget - seconds_since(t0)) / (2 - attempt);
     std::vector<Eigen::VectorXd> path{start};
     std::vector<VerifiedSegment> segments;
+    std::vector<std::pair<int, std::vector<Eigen::VectorXd>>> pieces;  // chain, its path
     Eigen::VectorXd current = start;
     std::string names;
     bool ok = true;
@@ -778,7 +826,9 @@ bool MotionPlanner::plan_by_chains(const Eigen::VectorXd& start, const Eigen::Ve
       chain_counters.fcl_calls += r.collisions.fcl_calls;
       chain_counters.colliding += r.collisions.colliding;
       chain_motion_checks += r.motion_checks;
-      if (r.status != PlanStatus::Solved) {
+      // A chain planner that had to lower the clearance (a held arm closer than d_min to the
+      // moving one at a stage's end) cannot hand its segments to this verification.
+      if (r.status != PlanStatus::Solved || r.verify_clearance < params.verify_clearance) {
         ok = false;
         break;
       }
@@ -789,15 +839,81 @@ bool MotionPlanner::plan_by_chains(const Eigen::VectorXd& start, const Eigen::Ve
         segments.push_back({path.back(), current, params.verify_clearance, r.min_clearance, true});
         path.push_back(current);
       }
+      pieces.emplace_back(c, r.path);
       names += (names.empty() ? "" : ", ") + group_.joint_names[chain.front()];
     }
     if (!ok) continue;
     verified_.insert(verified_.end(), segments.begin(), segments.end());
-    raw = std::move(path);
     result.strategy = "chain by chain: " + names;
+    // The chains' paths run at once instead, each at the same fraction of its own length. No
+    // chain meets the scene or itself any differently, only the chains each other: when that
+    // passes the motion check and the verification, it replaces the sequential path.
+    if (pieces.size() >= 2) {
+      const Clock::time_point t1 = Clock::now();
+      std::vector<Eigen::VectorXd> together = simultaneous(start, pieces);
+      // Each chain moves along part of a segment its planner verified, against the scene and
+      // itself, so only the pairs between chains are left to verify.
+      double stage_clearance = std::numeric_limits<double>::infinity();
+      for (const auto& s : segments) stage_clearance = std::min(stage_clearance, s.clearance);
+      std::vector<VerifiedSegment> joined;
+      for (size_t w = 1; w < together.size(); ++w) {
+        double clearance = stage_clearance;
+        if (!verify_segment(together[w - 1], together[w], params.verify_clearance, &clearance,
+                            &inter_chain_pairs_))
+          break;
+        joined.push_back({together[w - 1], together[w], params.verify_clearance, clearance, true});
+      }
+      result.simplification_time_s += seconds_since(t1);
+      if (joined.size() + 1 == together.size()) {
+        verified_.insert(verified_.end(), joined.begin(), joined.end());
+        raw = std::move(together);
+        result.strategy = "chains at once: " + names;
+        return true;
+      }
+    }
+    raw = std::move(path);
     return true;
   }
   return false;
+}
+
+std::vector<Eigen::VectorXd> MotionPlanner::simultaneous(
+    const Eigen::VectorXd& start,
+    const std::vector<std::pair<int, std::vector<Eigen::VectorXd>>>& pieces) const {
+  // Each piece by its normalised arc length u in [0, 1]; the joined path has a waypoint at every
+  // piece's breakpoints.
+  std::vector<std::vector<double>> at(pieces.size());
+  std::vector<double> breaks{0.0, 1.0};
+  for (size_t p = 0; p < pieces.size(); ++p) {
+    const auto& path = pieces[p].second;
+    std::vector<double>& u = at[p];
+    u.push_back(0.0);
+    for (size_t w = 1; w < path.size(); ++w) u.push_back(u.back() + (path[w] - path[w - 1]).norm());
+    const double total = u.back();
+    for (double& x : u) x = total > 0.0 ? x / total : 1.0;
+    breaks.insert(breaks.end(), u.begin(), u.end());
+  }
+  std::sort(breaks.begin(), breaks.end());
+  std::vector<Eigen::VectorXd> out;
+  double last = -1.0;
+  for (double b : breaks) {
+    if (b - last < 1e-12) continue;
+    last = b;
+    Eigen::VectorXd q = start;
+    for (size_t p = 0; p < pieces.size(); ++p) {
+      const std::vector<int>& chain = chains_[pieces[p].first];
+      const auto& path = pieces[p].second;
+      const std::vector<double>& u = at[p];
+      size_t w = std::upper_bound(u.begin(), u.end(), b) - u.begin();
+      w = std::min(std::max<size_t>(w, 1), path.size() - 1);
+      const double span = u[w] - u[w - 1];
+      const double t = span > 0.0 ? std::clamp((b - u[w - 1]) / span, 0.0, 1.0) : 1.0;
+      const Eigen::VectorXd c = path[w - 1] + t * (path[w] - path[w - 1]);
+      for (size_t i = 0; i < chain.size(); ++i) q[chain[i]] = c[static_cast<Eigen::Index>(i)];
+    }
+    out.push_back(std::move(q));
+  }
+  return out;
 }
 
 bool MotionPlanner::search(const Eigen::VectorXd& start, const std::vector<Eigen::VectorXd>& goals,

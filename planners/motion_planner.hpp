@@ -88,11 +88,15 @@ struct PlanResult {
   double planning_time_s = 0.0, simplification_time_s = 0.0, verification_time_s = 0.0;
   double path_length = 0.0;    // joint space, Euclidean (rad)
   double min_clearance = 0.0;  // m, over the returned waypoints and verification states
-  int goal_index = -1;         // which goal was reached
+  // m: the d_min the path was verified with: PlannerParams::verify_clearance, or half the
+  // start's / goal's own clearance when that is smaller (MotionPlanner::plan)
+  double verify_clearance = 0.0;
+  int goal_index = -1;  // which goal was reached
   int replans = 0;
   int restarts = 0;  // planner runs (1 without restarts)
-  // "whole group", or "chain by chain: A, B" (PlannerParams::decompose; the chains by their
-  // first joint, in the order they moved before shortcutting).
+  // "whole group"; "chains at once: A, B" or "chain by chain: A, B" (PlannerParams::decompose:
+  // the chains, by their first joint, planned one after the other, then run at the same time,
+  // or one after the other when that collides; before shortcutting).
   std::string strategy = "whole group";
   int repairs = 0;  // segments that failed verification and were replanned locally
   long long motion_checks = 0;
@@ -117,8 +121,11 @@ class MotionPlanner {
   bool motion_valid(const Eigen::VectorXd& a, const Eigen::VectorXd& b, double resolution);
   // Conservative advancement along a straight segment (header comment): true when the whole
   // motion keeps a clearance above min_distance; min_clearance gets the smallest seen.
+  // pairs_only (size CollisionModel::body_pairs()): verify only the marked body pairs, for a
+  // motion whose other pairs and world distances the caller knows to stay clear.
   bool verify_segment(const Eigen::VectorXd& a, const Eigen::VectorXd& b, double min_distance,
-                      double* min_clearance = nullptr);
+                      double* min_clearance = nullptr,
+                      const std::vector<char>* pairs_only = nullptr);
 
   // Goals: any one of them (OMPL GoalStates). All in group coordinates.
   PlanResult plan(const Eigen::VectorXd& start, const std::vector<Eigen::VectorXd>& goals,
@@ -138,7 +145,12 @@ class MotionPlanner {
                       const PlannerParams& params, double budget, std::vector<Eigen::VectorXd>& raw,
                       PlanResult& result, CollisionCounters& chain_counters,
                       long long& chain_motion_checks);
+  // The chains' paths (chain index, chain coordinates) joined to run at the same time.
+  std::vector<Eigen::VectorXd> simultaneous(
+      const Eigen::VectorXd& start,
+      const std::vector<std::pair<int, std::vector<Eigen::VectorXd>>>& pieces) const;
   std::vector<std::vector<int>> chains_;  // group indices of the independent chains
+  std::vector<char> inter_chain_pairs_;   // per body pair: its bodies hang from two chains
   std::vector<std::unique_ptr<MotionPlanner>> chain_planners_;  // made on first use
   // verify_segment with a per-plan() memo: shortcutting verifies most of the final segments
   // already, and its second greedy pass retries the same pairs.

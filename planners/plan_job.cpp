@@ -1117,8 +1117,10 @@ long verify_samples(MotionPlanner& planner, const std::vector<TrajectorySample>&
   return -1;
 }
 
+// `clearance`: the d_min the waypoints were verified with (PlanResult::verify_clearance).
 std::string smooth(const PlanJob& job, MotionPlanner& planner, std::vector<Eigen::VectorXd> wps,
-                   std::vector<double>* params, Coordinated* coordinated, Trajectory& out) {
+                   std::vector<double>* params, Coordinated* coordinated, double clearance,
+                   Trajectory& out) {
   const PlanningGroup& group = planner.group();
   const SmoothingParams& sp = job.smoothing;
   const int n = group.size();
@@ -1172,7 +1174,6 @@ std::string smooth(const PlanJob& job, MotionPlanner& planner, std::vector<Eigen
   fp.max_feed = fp.axis_velocity.norm();
   fp.max_path_acceleration = fp.axis_acceleration.norm();
   fp.max_path_jerk = fp.axis_jerk.norm();
-  const double clearance = job.planner.verify_clearance;
   std::string problem;
   double fit_time = 0.0, verify_time = 0.0;
   for (int round = 0;; ++round) {
@@ -1295,6 +1296,7 @@ PlanJobReport run_plan_job(const PlanJob& job, const std::string& out_dir, PlanJ
   j["trajectory"] = nullptr;
 
   std::vector<Eigen::VectorXd> waypoints;
+  double verified_clearance = job.planner.verify_clearance;  // lowered by plan() at close goals
   Trajectory trajectory;
   std::string status, message;
   MotionPlanner* planner = nullptr;
@@ -1485,6 +1487,8 @@ PlanJobReport run_plan_job(const PlanJob& job, const std::string& out_dir, PlanJ
         message = "no collision-free IK solution: " + join(ik_problems, "; ");
       } else {
         const PlanResult r = planner->plan(job.start, goal_states, job.planner);
+        verified_clearance = r.verify_clearance;
+        j["verify_clearance_m"] = r.verify_clearance;
         j["planning_time_s"] = r.planning_time_s;
         j["simplification_time_s"] = r.simplification_time_s;
         j["verification_time_s"] = r.verification_time_s;
@@ -1520,7 +1524,7 @@ PlanJobReport run_plan_job(const PlanJob& job, const std::string& out_dir, PlanJ
       const Clock::time_point t_smooth = Clock::now();
       const std::string problem =
           smooth(job, *planner, waypoints, job.coordinated ? &coordinated_params : nullptr,
-                 job.coordinated ? &coordinated : nullptr, trajectory);
+                 job.coordinated ? &coordinated : nullptr, verified_clearance, trajectory);
       j["smoothing_time_s"] = seconds_since(t_smooth);
       if (!problem.empty()) {
         status = "smoothing_failed";

@@ -112,7 +112,10 @@ TEST(MotionPlanner, PlansTwoIndependentArmsOneAtATimeUnlessAskedNotTo) {
   params.time_limit = 5.0;
   const PlanResult r = planner->plan(start, {goal}, params);
   ASSERT_EQ(r.status, PlanStatus::Solved) << r.message;
-  EXPECT_TRUE(starts_with(r.strategy, "chain by chain: ")) << r.strategy;
+  // Planned one arm after the other; run at once when the arms stay clear of each other.
+  EXPECT_TRUE(starts_with(r.strategy, "chains at once: ") ||
+              starts_with(r.strategy, "chain by chain: "))
+      << r.strategy;
   EXPECT_NE(r.strategy.find("left_joint1"), std::string::npos) << r.strategy;
   EXPECT_NE(r.strategy.find("right_joint1"), std::string::npos) << r.strategy;
   EXPECT_TRUE(r.path.front().isApprox(start));
@@ -188,6 +191,55 @@ TEST(MotionPlanner, FallsBackToTheWholeGroupWhenNeitherArmCanMoveFirst) {
   EXPECT_EQ(r.strategy, "whole group");
   EXPECT_TRUE(dense_path_free(*planner, r.path));
   EXPECT_TRUE(r.path.back().isApprox(goal));
+}
+
+// A goal 0.05 mm from an obstacle, closer than the 0.1 mm verify_clearance: reached, with the
+// path verified at half the goal's clearance; beside a farther goal it is dropped instead.
+TEST(MotionPlanner, GoalCloserThanTheVerificationClearanceIsReachedWithTheMarginItLeaves) {
+  MedarmCase c;
+  KinematicsData kin(*c.robot.model);
+  forward_kinematics(*c.robot.model, kin, c.goal_full);
+  SceneShape near_ball;
+  near_ball.type = GeometryType::Sphere;
+  near_ball.radius = 0.02;
+  near_ball.pose.translation() =
+      frame_pose(*c.robot.model, kin, c.robot.model->frame("left_tool")).translation() +
+      Eigen::Vector3d(0.0, 0.0, -0.15);
+  c.scene.objects.push_back({"near_ball", {near_ball}});
+  ASSERT_GT(c.planner()->checker().clearance(c.goal_full), 1e-3);
+  // Growing the ball's radius shortens every distance to it by as much; the clearance is the
+  // smallest of all distances, so grow until the ball's is that one.
+  const double target = 5e-5;
+  auto planner = c.planner();
+  for (int i = 0; i < 20; ++i) {
+    const double gap = planner->checker().clearance(c.goal_full) - target;
+    if (std::abs(gap) < 1e-9) break;
+    c.scene.objects.back().shapes[0].radius += gap;
+    planner = c.planner();
+  }
+  ASSERT_NEAR(planner->checker().clearance(c.goal_full), target, 1e-7);
+  const Eigen::VectorXd start = planner->group().extract(c.start_full);
+  const Eigen::VectorXd goal = planner->group().extract(c.goal_full);
+  PlannerParams params;
+  params.time_limit = 5.0;
+  const PlanResult r = planner->plan(start, {goal}, params);
+  ASSERT_EQ(r.status, PlanStatus::Solved) << r.message;
+  EXPECT_NEAR(r.verify_clearance, 0.5 * target, 1e-7);
+  EXPECT_TRUE(r.path.back().isApprox(goal));
+  EXPECT_TRUE(dense_path_free(*planner, r.path));
+  for (size_t k = 1; k < r.path.size(); ++k)
+    EXPECT_TRUE(planner->verify_segment(r.path[k - 1], r.path[k], r.verify_clearance));
+
+  // With a farther alternative the close goal is not used and d_min stays as asked.
+  Eigen::VectorXd far = goal;
+  far[0] += 0.2;
+  Eigen::VectorXd far_full = c.goal_full;
+  planner->group().insert(far, far_full);
+  ASSERT_GT(planner->checker().clearance(far_full), params.verify_clearance);
+  const PlanResult both = planner->plan(start, {goal, far}, params);
+  ASSERT_EQ(both.status, PlanStatus::Solved) << both.message;
+  EXPECT_EQ(both.goal_index, 1);
+  EXPECT_EQ(both.verify_clearance, params.verify_clearance);
 }
 
 TEST(MotionPlanner, EveryNamedPlannerSolvesIt) {
@@ -391,6 +443,65 @@ TEST(MotionPlanner, VerificationAgreesWithDenseSamplingOnBaxterSegments) {
   // Both outcomes occur, so the comparison means something.
   EXPECT_GT(passed, 10);
   EXPECT_GT(colliding, 5);
+}
+
+// verify_segment restricted to some body pairs (the arm-against-arm pairs, as the arm-by-arm
+// planner uses it) against dense sampling of exactly those pairs' distances.
+TEST(MotionPlanner, PairRestrictedVerificationAgreesWithDenseSamplingOfThosePairs) {
+  const auto urdf = test::shared_file("robots/baxter/baxter_spherized.urdf");
+  const auto srdf_path = test::shared_file("robots/baxter/baxter.srdf");
+  if (!urdf || !srdf_path)
+    GTEST_SKIP() << "needs ../shared Baxter files (" << test::shared_dir() << ")";
+  Robot robot = load_robot(*urdf);
+  const Srdf srdf = load_srdf_file(*srdf_path);
+  auto cm = std::make_shared<CollisionModel>(robot.model, &srdf, Scene{});
+  std::vector<std::string> joints;
+  for (const std::string side : {"left", "right"})
+    for (const std::string j : {"_s0", "_s1", "_e0", "_e1", "_w0", "_w1", "_w2"})
+      joints.push_back(side + j);
+  MotionPlanner planner(cm, make_group(*robot.model, "both", joints),
+                        robot.model->neutral_configuration());
+  const auto side = [&](int body) { return cm->bodies()[body].name.substr(0, 5); };
+  std::vector<char> between_arms;
+  for (const auto& bp : cm->body_pairs()) {
+    const std::string a = side(bp.a), b = side(bp.b);
+    between_arms.push_back((a == "left_" && b.rfind("right", 0) == 0) ||
+                           (b == "left_" && a.rfind("right", 0) == 0));
+  }
+  ASSERT_GT(std::count(between_arms.begin(), between_arms.end(), 1), 0);
+  CollisionChecker dense(cm);
+  const PlanningGroup& g = planner.group();
+  std::mt19937_64 rng(5);
+  std::uniform_real_distribution<double> unit(0.0, 1.0);
+  const double d_min = 1e-3;
+  int passed = 0, colliding = 0;
+  std::vector<double> world, pairs;
+  for (int trial = 0; trial < 300; ++trial) {
+    Eigen::VectorXd a(g.size()), b(g.size());
+    for (int i = 0; i < g.size(); ++i) {
+      a[i] = g.lower[i] + unit(rng) * (g.upper[i] - g.lower[i]);
+      b[i] = std::clamp(a[i] + 1.2 * (unit(rng) - 0.5), g.lower[i], g.upper[i]);
+    }
+    double smallest = std::numeric_limits<double>::infinity();
+    Eigen::VectorXd full = robot.model->neutral_configuration();
+    for (int k = 0; k <= 400; ++k) {
+      g.insert(a + (b - a) * (k / 400.0), full);
+      dense.body_distances(full, 10.0, world, pairs);  // exact everywhere
+      for (size_t p = 0; p < pairs.size(); ++p)
+        if (between_arms[p]) smallest = std::min(smallest, pairs[p]);
+    }
+    const bool ok = planner.verify_segment(a, b, d_min, nullptr, &between_arms);
+    if (ok) {
+      ++passed;
+      EXPECT_GT(smallest, 0.5 * d_min) << "trial " << trial;
+    }
+    if (smallest <= 0.0) {
+      ++colliding;
+      EXPECT_FALSE(ok) << "trial " << trial;
+    }
+  }
+  EXPECT_GT(passed, 10);
+  EXPECT_GT(colliding, 3);
 }
 
 TEST(MotionPlanner, SolvesMotionBenchMakerBaxterProblems) {
