@@ -6,6 +6,7 @@
 #include <cstdlib>
 #include <filesystem>
 #include <iostream>
+#include <limits>
 #include <map>
 #include <numeric>
 #include <regex>
@@ -19,6 +20,7 @@
 #include "benches/baselines/moveit_fcl_baseline.hpp"
 #include "planners/collision.hpp"
 #include "planners/motion_planner.hpp"
+#include "planners/plan_job.hpp"
 #include "problems/error.hpp"
 #include "problems/scene.hpp"
 
@@ -40,6 +42,7 @@ struct MbmOptions {
   int shortcut_iterations = PlannerParams{}.shortcut_iterations;
   double verify_clearance = PlannerParams{}.verify_clearance;
   bool baseline = true;
+  bool smooth = false;
   double baseline_range = 0.0;
   unsigned long seed = 1;
   bool json = false;
@@ -203,6 +206,13 @@ int run_mbm(const MbmOptions& o) {
   int baseline_paths = 0, baseline_paths_colliding = 0;
   int solved_by_chains = 0;   // PlannerParams::decompose
   int lowered_clearance = 0;  // start or goal closer than --verify-clearance (PlanResult)
+  // --smooth: every solved path through plan jobs' smoothing (planners/plan_job.hpp)
+  int smoothed = 0, smoothing_failed = 0, densified = 0, stopping = 0;
+  std::vector<double> smoothing_ms;
+  double max_velocity_ratio = 0.0, max_acceleration_ratio = 0.0;
+  double smoothed_min_clearance = std::numeric_limits<double>::infinity();
+  std::string first_smoothing_failure;
+  const SmoothingParams smoothing;
   nlohmann::json per_problem = nlohmann::json::array();
   const auto t_start = std::chrono::steady_clock::now();
   auto last_report = t_start;
@@ -262,6 +272,27 @@ int run_mbm(const MbmOptions& o) {
     row["repairs"] = r.repairs;
     row["strategy"] = r.strategy;
     if (r.status == PlanStatus::Solved) row["path_length"] = r.path_length;
+    if (o.smooth && r.status == PlanStatus::Solved) {
+      const SmoothingReport s = smooth_path(smoothing, planner, r.path, r.verify_clearance);
+      row["smoothing_ok"] = s.ok;
+      row["smoothing_ms"] = 1e3 * s.time_s;
+      if (s.ok) {
+        ++smoothed;
+        densified += s.densify_rounds > 0;
+        stopping += s.stops_at_waypoints;
+        row["stops_at_waypoints"] = s.stops_at_waypoints;
+        smoothing_ms.push_back(1e3 * s.time_s);
+        max_velocity_ratio = std::max(max_velocity_ratio, s.max_velocity_ratio);
+        max_acceleration_ratio = std::max(max_acceleration_ratio, s.max_acceleration_ratio);
+        smoothed_min_clearance = std::min(smoothed_min_clearance, s.min_clearance);
+        row["duration_s"] = s.duration_s;
+      } else {
+        ++smoothing_failed;
+        row["smoothing_problem"] = s.problem;
+        if (first_smoothing_failure.empty())
+          first_smoothing_failure = pf.set + " #" + std::to_string(pf.index) + ": " + s.problem;
+      }
+    }
     if (o.baseline) {
       const BaselineResult b = plan_moveit_style(cm, planner.group(), base_q, start, goal, bparams);
       ++base.total;
@@ -307,6 +338,25 @@ int run_mbm(const MbmOptions& o) {
   out["ours"] = ours.to_json();
   out["ours"]["solved_arm_by_arm"] = solved_by_chains;
   out["ours"]["verified_with_lower_clearance"] = lowered_clearance;
+  if (o.smooth)
+    out["ours"]["smoothing"] = {
+        {"smoothed", smoothed},
+        {"failed", smoothing_failed},
+        {"densified", densified},
+        {"stops_at_waypoints", stopping},
+        {"median_ms", median(smoothing_ms)},
+        {"max_velocity_ratio", max_velocity_ratio},
+        {"velocity_scale", smoothing.velocity_scale},
+        {"max_acceleration_ratio", max_acceleration_ratio},
+        {"min_clearance_m", smoothed > 0 ? smoothed_min_clearance : 0.0},
+        {"first_failure", first_smoothing_failure},
+        {"description",
+         "every solved path smoothed as plan jobs do: NURBS fit, feed-rate plan at " +
+             format_number(smoothing.velocity_scale, 3) + " x the URDF velocity limits, " +
+             format_number(smoothing.acceleration, 3) + " rad/s^2, " +
+             format_number(smoothing.jerk, 3) +
+             " rad/s^3, every 1 ms sample within the joint bounds and the sample polyline "
+             "verified collision-free; ratios from the samples by finite differences"}};
   out["ours"]["verification"] =
       "every returned path verified by conservative advancement: the continuous motion keeps "
       "a clearance > " +
@@ -359,6 +409,17 @@ int run_mbm(const MbmOptions& o) {
         "whole group only)\n",
         solved_by_chains, ours.solved);
   std::printf("  ours: %s\n", out["ours"]["verification"].get<std::string>().c_str());
+  if (o.smooth) {
+    std::printf(
+        "  smoothed (NURBS + feed rate, samples verified): %d of %d, median %.1f ms; "
+        "max |v| / URDF limit %.3f (scale %.2f), max |a| / limit %.3f, min clearance "
+        "%.3f mm, %d densified, %d stopping at the waypoints\n",
+        smoothed, smoothed + smoothing_failed, median(smoothing_ms), max_velocity_ratio,
+        smoothing.velocity_scale, max_acceleration_ratio,
+        smoothed > 0 ? 1e3 * smoothed_min_clearance : 0.0, densified, stopping);
+    if (smoothing_failed > 0)
+      std::printf("  first smoothing failure: %s\n", first_smoothing_failure.c_str());
+  }
   return 0;
 }
 
@@ -400,6 +461,8 @@ Runner register_mbm(CLI::App& app) {
       ->check(CLI::PositiveNumber)
       ->capture_default_str();
   cmd->add_flag("!--no-baseline", o->baseline, "skip the baseline");
+  cmd->add_flag("--smooth", o->smooth,
+                "also smooth every solved path as plan jobs do and report limits and clearance");
   cmd->add_option("--baseline-range", o->baseline_range,
                   "baseline RRTConnect range [rad] (0: OMPL default, as MoveIt)")
       ->capture_default_str();

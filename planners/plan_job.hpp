@@ -48,12 +48,16 @@
 // the step-0 solution. The relative-pose error between the tools is reported along the
 // waypoints and along the trajectory samples. (The held object itself is not a collision body.)
 //
-// Smoothing: fit_nurbs through the verified waypoints, plan_trajectory with per-joint velocity
-// limits = URDF velocity x velocity_scale, acceleration / jerk limits and sample_period; then
-// every consecutive pair of samples is verified with MotionPlanner::verify_segment (clearance
-// planner.verify_clearance) and checked against the joint limits. Where it fails, every
+// Smoothing: fit_nurbs through the verified waypoints (end tangents along the first and last
+// segments; control points clamped to the joint limits, so by the convex-hull property the
+// curve cannot leave them), plan_trajectory with per-joint velocity limits = URDF velocity x
+// velocity_scale, acceleration / jerk limits and sample_period; then every consecutive pair of
+// samples is verified with MotionPlanner::verify_segment (clearance planner.verify_clearance,
+// or the plan's lowered one) and checked against the joint limits. Where it fails, every
 // waypoint segment gets its midpoint (for coordinated moves: solved by IK at the mid object
-// pose) and the fit is redone, up to 4 times; then the job fails with "smoothing_failed".
+// pose) and the fit is redone, up to max_densify (8) times. Then a path follows its verified
+// waypoints instead, every segment from rest to rest (report: stops_at_waypoints); a
+// coordinated move fails with "smoothing_failed".
 // With smoothing disabled the trajectory is the waypoints themselves, each segment timed at the
 // scaled velocity limits.
 //
@@ -107,7 +111,9 @@ struct SmoothingParams {
   double jerk = 20.0;             // rad/s^3, every joint
   double sample_period = 0.001;   // s
   double chord_tolerance = 1e-5;  // rad
-  int max_densify = 4;            // midpoint rounds when the samples fail verification
+  // Midpoint rounds when the samples fail verification. 8: on 145 MotionBenchMaker Baxter
+  // paths 104 needed a round, the worst 6 (with 4, two of them failed).
+  int max_densify = 8;
   // Sample verification: blocks of samples certified at once by one verify_segment with a
   // deviation margin (plan_job.cpp, verify_samples), or "pairs": every consecutive pair.
   bool verify_blocks = true;
@@ -188,5 +194,25 @@ struct PlanJobReport {
 // trajcal::Error only when OUT cannot be created or written.
 PlanJobReport run_plan_job(const PlanJob& job, const std::string& out_dir,
                            PlanJobCache* cache = nullptr);
+
+// run_plan_job's smoothing of a verified joint path on its own (for benchmarks): NURBS fit,
+// feed-rate plan at the scaled URDF limits, every sample within the joint bounds, the sample
+// polyline verified with `clearance` (PlanResult::verify_clearance), densify-and-refit rounds.
+struct SmoothingReport {
+  bool ok = false;
+  std::string problem;  // what failed; "" when ok
+  int samples = 0, densify_rounds = 0;
+  bool stops_at_waypoints = false;  // the verified waypoints followed, stopping at each
+  double duration_s = 0.0;          // of the trajectory
+  double time_s = 0.0;              // fit + feed-rate planning + verification, wall clock
+  double min_clearance = 0.0;       // m, along the verified samples
+  // max over joints and samples of |velocity| / URDF velocity limit (joints with a limit);
+  // at most SmoothingParams::velocity_scale when the limits hold
+  double max_velocity_ratio = 0.0;
+  // max over joints and samples of |acceleration| / SmoothingParams::acceleration
+  double max_acceleration_ratio = 0.0;
+};
+SmoothingReport smooth_path(const SmoothingParams& params, MotionPlanner& planner,
+                            const std::vector<Eigen::VectorXd>& waypoints, double clearance);
 
 }  // namespace trajcal

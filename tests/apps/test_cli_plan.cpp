@@ -247,6 +247,20 @@ TEST(CliMbm, RunsShippedProblemsBesideTheBaselineAndPrintsOneJsonObject) {
       EXPECT_TRUE(row.contains("strategy")) << row.dump();
     }
   }
+  // --smooth: every solved path smoothed, within the limits and verified.
+  const Result smooth = run("mbm --robot " + *urdf + " --srdf " + *srdf + " " + *archive +
+                            " --set easy --limit 2 --time-limit 0.5 --no-baseline --smooth --json");
+  ASSERT_EQ(smooth.code, 0) << smooth.err;
+  const auto sm = nlohmann::json::parse(smooth.out);
+  const auto& s = sm["ours"]["smoothing"];
+  EXPECT_EQ(s["smoothed"].get<int>() + s["failed"].get<int>(), sm["ours"]["solved"].get<int>());
+  EXPECT_EQ(s["failed"].get<int>(), 0) << s.dump();
+  if (s["smoothed"].get<int>() > 0) {
+    EXPECT_GT(s["max_velocity_ratio"].get<double>(), 0.0);
+    EXPECT_LE(s["max_velocity_ratio"].get<double>(), 1.02 * s["velocity_scale"].get<double>());
+    EXPECT_LE(s["max_acceleration_ratio"].get<double>(), 1.05);
+    EXPECT_GT(s["min_clearance_m"].get<double>(), 0.0);
+  }
   // --no-decompose: the whole group only.
   const Result whole =
       run("mbm --robot " + *urdf + " --srdf " + *srdf + " " + *archive +

@@ -5,13 +5,18 @@
 
 #include <gtest/gtest.h>
 
+#include <algorithm>
 #include <cmath>
 #include <filesystem>
 #include <fstream>
+#include <limits>
 #include <sstream>
 
+#include "planners/motion_planner.hpp"
+#include "planners/nurbs.hpp"
 #include "problems/error.hpp"
 #include "problems/ik_problem.hpp"
+#include "problems/kinematics.hpp"
 #include "problems/robot.hpp"
 #include "tests/support/temp_dir.hpp"
 #include "tests/support/test_support.hpp"
@@ -487,6 +492,122 @@ TEST(PlanJob, CacheReusesSetupAcrossJobs) {
   cache.planner(park);
   EXPECT_EQ(cache.stats().planners, 2);
   EXPECT_EQ(cache.stats().collision_models, 1);
+}
+
+// Waypoints with a joint at its upper limit at an uneven corner: the interpolating fit bulges
+// past the limit; smooth_path (run_plan_job's smoothing) stays within it and verifies.
+TEST(PlanJob, SmoothingStaysWithinJointLimitsWhereTheFitWouldOvershoot) {
+  const Robot robot = load_robot("medarm");
+  auto cm = std::make_shared<CollisionModel>(robot.model, &*robot.srdf, Scene{});
+  std::vector<std::string> joints;
+  for (int i = 1; i <= 7; ++i) joints.push_back("left_joint" + std::to_string(i));
+  const Eigen::VectorXd base = robot.model->neutral_configuration();
+  MotionPlanner planner(cm, make_group(*robot.model, "left", joints), base);
+  const PlanningGroup& g = planner.group();
+  const double top = g.upper[1];
+  Eigen::VectorXd mid = 0.5 * (g.lower + g.upper);
+  std::vector<Eigen::VectorXd> path(4, mid);
+  path[0][1] = top - 0.6;
+  path[1][1] = top;  // at the limit, reached steeply ...
+  path[2][1] = top - 0.02;
+  path[2][3] += 0.8;  // ... and left slowly while another joint moves far
+  path[3][1] = top - 0.3;
+  path[3][3] += 1.2;
+  for (const auto& q : path) ASSERT_TRUE(planner.valid(q));
+  Eigen::MatrixXd W(g.size(), 4);
+  for (int k = 0; k < 4; ++k) W.col(k) = path[k];
+  const NurbsFitResult fit = fit_nurbs(W);
+  double highest = -1e9;
+  for (int k = 0; k <= 2000; ++k) highest = std::max(highest, fit.curve.point(k / 2000.0)[1]);
+  ASSERT_GT(highest, top + 1e-6) << "the plain fit must overshoot for this test to mean anything";
+  const SmoothingReport s = smooth_path(SmoothingParams{}, planner, path, 1e-4);
+  ASSERT_TRUE(s.ok) << s.problem;
+  EXPECT_GT(s.samples, 10);
+  EXPECT_LE(s.max_velocity_ratio, 1.001 * SmoothingParams{}.velocity_scale);
+  EXPECT_LE(s.max_acceleration_ratio, 1.05);
+  EXPECT_GT(s.min_clearance, 1e-4);
+}
+
+// A ball outside a sharp corner of the planar two-link arm's path, where the smooth curve
+// swings out: the curve comes closer to it than the waypoint polyline. With the verification
+// clearance between the two and no densification rounds, the curve fails and the trajectory
+// follows the verified waypoints, stopping at each; with a clearance the curve keeps, the
+// curve itself is used.
+TEST(PlanJob, SmoothingFallsBackToStoppingAtTheWaypointsWhenTheCurveCannotBeCertified) {
+  Robot robot = load_robot("two-link-arm");
+  const Srdf srdf = generate_disabled_collisions(robot.model);
+  const Eigen::VectorXd base = robot.model->neutral_configuration();
+  const std::vector<std::string> joints = {"joint1", "joint2"};
+  std::vector<Eigen::VectorXd> path(3, Eigen::VectorXd(2));
+  path[0] << -0.5, 1.0;
+  path[1] << 0.5, 1.0;  // a right-angle corner
+  path[2] << 0.5, 2.0;
+  // The curve smooth() fits (end tangents along the end segments) and the tool point where it
+  // is farthest from the polyline's.
+  Eigen::MatrixXd W(2, 3);
+  for (int k = 0; k < 3; ++k) W.col(k) = path[k];
+  const double length = (W.col(1) - W.col(0)).norm() + (W.col(2) - W.col(1)).norm();
+  NurbsFitParams fp;
+  fp.start_tangent = Eigen::VectorXd((W.col(1) - W.col(0)).normalized() * length);
+  fp.end_tangent = Eigen::VectorXd((W.col(2) - W.col(1)).normalized() * length);
+  const NurbsCurve curve = fit_nurbs(W, fp).curve;
+  KinematicsData kin(*robot.model);
+  const int tool = robot.model->frame("tool");
+  const auto tool_at = [&](const Eigen::VectorXd& q) {
+    forward_kinematics(*robot.model, kin, q);
+    return Eigen::Vector3d(frame_pose(*robot.model, kin, tool).translation());
+  };
+  std::vector<Eigen::Vector3d> polyline_tool;
+  for (int s = 1; s < 3; ++s)
+    for (int k = 0; k <= 400; ++k)
+      polyline_tool.push_back(tool_at(path[s - 1] + (k / 400.0) * (path[s] - path[s - 1])));
+  Eigen::Vector3d outward = Eigen::Vector3d::Zero(), worst_tool = Eigen::Vector3d::Zero();
+  double farthest = -1.0;
+  for (int k = 0; k <= 400; ++k) {
+    const Eigen::Vector3d p = tool_at(curve.point(k / 400.0));
+    double d = std::numeric_limits<double>::infinity();
+    Eigen::Vector3d nearest = p;
+    for (const auto& t : polyline_tool)
+      if ((p - t).norm() < d) {
+        d = (p - t).norm();
+        nearest = t;
+      }
+    if (d > farthest) {
+      farthest = d;
+      worst_tool = p;
+      outward = (p - nearest).normalized();
+    }
+  }
+  ASSERT_GT(farthest, 0.02);
+  SceneShape ball;
+  ball.type = GeometryType::Sphere;
+  ball.radius = 0.005;
+  ball.pose.translation() = worst_tool + 0.04 * outward;
+  Scene scene;
+  scene.objects.push_back({"ball", {ball}});
+  auto cm = std::make_shared<CollisionModel>(robot.model, &srdf, scene);
+  MotionPlanner planner(cm, make_group(*robot.model, "arm", joints), base);
+  double polyline_clearance = std::numeric_limits<double>::infinity();
+  for (int s = 1; s < 3; ++s)
+    ASSERT_TRUE(planner.verify_segment(path[s - 1], path[s], 1e-4, &polyline_clearance));
+  double curve_clearance = std::numeric_limits<double>::infinity();
+  for (int k = 0; k <= 2000; ++k)
+    curve_clearance =
+        std::min(curve_clearance, planner.checker().clearance(curve.point(k / 2000.0)));
+  ASSERT_LT(curve_clearance, polyline_clearance - 0.005);
+  const double clearance = 0.5 * (curve_clearance + polyline_clearance);
+  SmoothingParams params;
+  params.max_densify = 0;
+  const SmoothingReport s = smooth_path(params, planner, path, clearance);
+  ASSERT_TRUE(s.ok) << s.problem;
+  EXPECT_TRUE(s.stops_at_waypoints);
+  EXPECT_GT(s.min_clearance, clearance);
+  EXPECT_LE(s.max_velocity_ratio, 1.001 * params.velocity_scale);
+  EXPECT_LE(s.max_acceleration_ratio, 1.05);
+  const SmoothingReport smooth = smooth_path(params, planner, path, 0.5 * curve_clearance);
+  ASSERT_TRUE(smooth.ok) << smooth.problem;
+  EXPECT_FALSE(smooth.stops_at_waypoints);
+  EXPECT_LT(smooth.duration_s, s.duration_s);
 }
 
 }  // namespace
