@@ -65,7 +65,7 @@ bench: build
 	$(TRAJCAL) observe examples/scenarios/two_link_collision.yaml
 	$(BUILD_DIR)/benches/bench_collision
 	@if [ -f $(MBM_PROBLEMS) ]; then \
-	  $(MBM) --no-baseline && \
+	  $(MBM) --no-baseline --smooth && \
 	  $(MBM) --no-baseline --no-decompose && \
 	  $(MBM) --limit $(MBM_LIMIT) && \
 	  $(MBM) --limit $(MBM_LIMIT) --baseline-range 0.5; \
