@@ -39,6 +39,7 @@ struct MbmOptions {
   double restart_after = PlannerParams{}.restart_after;
   bool exact_neighbors = PlannerParams{}.exact_neighbors;
   bool decompose = PlannerParams{}.decompose;
+  double decompose_time_fraction = PlannerParams{}.decompose_time_fraction;
   int shortcut_iterations = PlannerParams{}.shortcut_iterations;
   double verify_clearance = PlannerParams{}.verify_clearance;
   bool baseline = true;
@@ -194,6 +195,7 @@ int run_mbm(const MbmOptions& o) {
   params.restart_after = o.restart_after;
   params.exact_neighbors = o.exact_neighbors;
   params.decompose = o.decompose;
+  params.decompose_time_fraction = o.decompose_time_fraction;
   params.shortcut_iterations = o.shortcut_iterations;
   params.verify_clearance = o.verify_clearance;
   BaselineParams bparams;
@@ -453,6 +455,10 @@ Runner register_mbm(CLI::App& app) {
   cmd->add_flag("!--no-decompose", o->decompose,
                 "search the whole group only (default: arm by arm first, the whole group when "
                 "that fails; PlannerParams::decompose)");
+  cmd->add_option("--decompose-time-fraction", o->decompose_time_fraction,
+                  "share of the time limit for planning arm by arm")
+      ->check(CLI::Range(0.0, 1.0))
+      ->capture_default_str();
   cmd->add_option("--shortcut-iterations", o->shortcut_iterations,
                   "random shortcut attempts after the vertex reduction")
       ->capture_default_str();
