@@ -16,7 +16,14 @@
 // (PlannerParams::verify_clearance), so the whole continuous motion is collision-free with
 // margin d_min / 2.
 //
-// One MotionPlanner per thread (it owns a CollisionChecker and the OMPL setup).
+// Independent arms (PlannerParams::decompose): each arm is planned by its own MotionPlanner on
+// the sub-group with the other arm held, so every piece is verified as above; when the arm
+// paths run at once, each arm still moves along segments verified against the scene and
+// itself, and only the body pairs between the arms are verified again (verify_segment's
+// pairs_only).
+//
+// One MotionPlanner per thread (it owns a CollisionChecker, the OMPL setup and the planners of
+// its independent chains).
 #include <Eigen/Core>
 #include <memory>
 #include <random>
@@ -69,9 +76,9 @@ struct PlannerParams {
   int max_replans = 2;               // when verification fails: replan with resolution / 4
   // Arm by arm first: when the group splits into independent chains (two arms: no joint of one
   // moves a link of the other), plan one chain at a time with the others held still (each a
-  // search in 7-D instead of 14-D), join the pieces and shortcut the joined path in the whole
-  // group, which turns the sequential moves into simultaneous ones where the scene allows. Up
-  // to `decompose_time_fraction` of the time limit goes to this (both chain orders); the whole
+  // search in 7-D instead of 14-D), run the chains' paths at the same time where they stay clear
+  // of each other (else one after the other), then shortcut in the whole group. Up to
+  // `decompose_time_fraction` of the time limit goes to this (both chain orders); the whole
   // group is searched with what is left when it fails. false: whole group only.
   bool decompose = true;
   double decompose_time_fraction = 0.5;
