@@ -98,6 +98,15 @@ std::vector<std::string> both_arm_joints() {
   return j;
 }
 
+// Baxter's two 7-joint arms, left first.
+std::vector<std::string> baxter_arm_joints() {
+  std::vector<std::string> joints;
+  for (const std::string side : {"left", "right"})
+    for (const std::string j : {"_s0", "_s1", "_e0", "_e1", "_w0", "_w1", "_w2"})
+      joints.push_back(side + j);
+  return joints;
+}
+
 bool starts_with(const std::string& s, const std::string& prefix) {
   return s.compare(0, prefix.size(), prefix) == 0;
 }
@@ -403,11 +412,7 @@ TEST(MotionPlanner, VerificationAgreesWithDenseSamplingOnBaxterSegments) {
   const Srdf srdf = load_srdf_file(*srdf_path);
   const Scene scene = load_moveit_scene_file((dir.path() / file).string());
   auto cm = std::make_shared<CollisionModel>(robot.model, &srdf, scene);
-  std::vector<std::string> joints;
-  for (const std::string side : {"left", "right"})
-    for (const std::string j : {"_s0", "_s1", "_e0", "_e1", "_w0", "_w1", "_w2"})
-      joints.push_back(side + j);
-  MotionPlanner planner(cm, make_group(*robot.model, "both", joints),
+  MotionPlanner planner(cm, make_group(*robot.model, "both", baxter_arm_joints()),
                         robot.model->neutral_configuration());
   CollisionChecker dense(cm);
   const PlanningGroup& g = planner.group();
@@ -455,11 +460,7 @@ TEST(MotionPlanner, PairRestrictedVerificationAgreesWithDenseSamplingOfThosePair
   Robot robot = load_robot(*urdf);
   const Srdf srdf = load_srdf_file(*srdf_path);
   auto cm = std::make_shared<CollisionModel>(robot.model, &srdf, Scene{});
-  std::vector<std::string> joints;
-  for (const std::string side : {"left", "right"})
-    for (const std::string j : {"_s0", "_s1", "_e0", "_e1", "_w0", "_w1", "_w2"})
-      joints.push_back(side + j);
-  MotionPlanner planner(cm, make_group(*robot.model, "both", joints),
+  MotionPlanner planner(cm, make_group(*robot.model, "both", baxter_arm_joints()),
                         robot.model->neutral_configuration());
   const auto side = [&](int body) { return cm->bodies()[body].name.substr(0, 5); };
   std::vector<char> between_arms;
