@@ -700,11 +700,14 @@ PlanResult MotionPlanner::plan(const Eigen::VectorXd& start,
                    verify_memoized(start, usable[g], params.verify_clearance);
       result.planning_time_s += seconds_since(t0);
       const double budget = params.decompose_time_fraction * params.time_limit;
+      // Goals in order (IK goals come nearest first), each with an equal share of what is left,
+      // so one hard goal does not use up the time of the others.
       for (size_t g = 0; g < usable.size() && !straight && !found; ++g) {
         const double left = budget - seconds_since(t_begin);
         if (left <= 0.0) break;
-        found = plan_by_chains(start, usable[g], params, left, raw, result, chain_counters,
-                               chain_motion_checks);
+        found =
+            plan_by_chains(start, usable[g], params, left / static_cast<double>(usable.size() - g),
+                           raw, result, chain_counters, chain_motion_checks);
         if (found) reached = static_cast<int>(g);
       }
     }
