@@ -19,6 +19,11 @@ add_compile_options(-Wall -Wextra)
 if(TRAJCAL_SANITIZE)
   add_compile_options(-fsanitize=address,undefined -fno-omit-frame-pointer -fno-sanitize-recover=undefined)
   add_link_options(-fsanitize=address,undefined)
+  # Under __SANITIZE_ADDRESS__ Eigen switches to its own aligned allocator, while the Debian
+  # libraries built without ASan (OMPL, KDL) use malloc: template instances shared between them
+  # then free with the wrong allocator (a heap-buffer-overflow report inside OMPL's projection
+  # setup). glibc's malloc is 16-byte aligned on x86-64, which is all Eigen asks for here.
+  add_compile_definitions(EIGEN_MALLOC_ALREADY_ALIGNED=1)
 endif()
 
 find_package(Eigen3 3.3 REQUIRED NO_MODULE)
