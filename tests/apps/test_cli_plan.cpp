@@ -305,9 +305,13 @@ TEST(CliBatch, UnderMpirunTheRanksShareTheJobsAndOneMergeHasThemAll) {
   if (std::system("command -v mpirun >/dev/null 2>&1") != 0) GTEST_SKIP() << "mpirun not on PATH";
   const fs::path out = scratch_dir() / "mpi_demo";
   const std::string manifest = trajcal::test::examples_file("jobs/demo.yaml");
-  const std::string cmd = "timeout 120 mpirun --oversubscribe --allow-run-as-root -np 2 " +
-                          std::string(TRAJCAL_BINARY) + " batch " + manifest + " --out " +
-                          out.string() + " >/dev/null 2>&1 </dev/null";
+  // detect_leaks=0: in the sanitizer build, Open MPI's own allocations (from components it has
+  // dlclosed by exit, so no suppression can name them) would fail the ranks. No effect otherwise.
+  const std::string cmd =
+      "ASAN_OPTIONS=detect_leaks=0 timeout 120 mpirun -x ASAN_OPTIONS --oversubscribe "
+      "--allow-run-as-root -np 2 " +
+      std::string(TRAJCAL_BINARY) + " batch " + manifest + " --out " + out.string() +
+      " >/dev/null 2>&1 </dev/null";
   ASSERT_EQ(std::system(cmd.c_str()), 0);
   const std::string jsonl = read_file(out / "results.jsonl");
   ASSERT_EQ(count_lines(jsonl), 7) << jsonl;
