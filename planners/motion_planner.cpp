@@ -304,17 +304,22 @@ class Motion final : public ob::MotionValidator {
   mutable Eigen::VectorXd a_, b_, q_;
 };
 
+// The bodies whose own joint is configuration coordinate q_index (several for mimic joints).
+std::vector<int> bodies_of_coordinate(const CollisionModel& cm, int q_index) {
+  std::vector<int> out;
+  for (size_t b = 1; b < cm.bodies().size(); ++b)
+    if (cm.bodies()[b].q_index == q_index) out.push_back(static_cast<int>(b));
+  return out;
+}
+
 // The group's joints split into chains no joint of which moves a body of another (the two arms
 // of a dual-arm robot): union of joints where one's body is an ancestor of the other's. One
 // chain (a single arm, or joints the model does not place) when it does not split.
 std::vector<std::vector<int>> independent_chains(const CollisionModel& cm,
                                                  const PlanningGroup& group) {
   const int n = group.size();
-  const auto& bodies = cm.bodies();
   std::vector<std::vector<int>> bodies_of(n);
-  for (int i = 0; i < n; ++i)
-    for (size_t b = 1; b < bodies.size(); ++b)
-      if (bodies[b].q_index == group.q_indices[i]) bodies_of[i].push_back(static_cast<int>(b));
+  for (int i = 0; i < n; ++i) bodies_of[i] = bodies_of_coordinate(cm, group.q_indices[i]);
   std::vector<int> label(n);
   for (int i = 0; i < n; ++i) {
     if (bodies_of[i].empty()) return {};  // a joint that moves no body: do not split
@@ -381,11 +386,9 @@ MotionPlanner::MotionPlanner(std::shared_ptr<const CollisionModel> model, Planni
     std::vector<int> chain_of(bodies.size(), -1);
     for (size_t c = 0; c < chains_.size(); ++c)
       for (int i : chains_[c])
-        for (size_t j = 1; j < bodies.size(); ++j)
-          if (bodies[j].q_index == group_.q_indices[i])
-            for (size_t b = 1; b < bodies.size(); ++b)
-              if (model_->is_ancestor_body(static_cast<int>(j), static_cast<int>(b)))
-                chain_of[b] = static_cast<int>(c);
+        for (int j : bodies_of_coordinate(*model_, group_.q_indices[i]))
+          for (size_t b = 1; b < bodies.size(); ++b)
+            if (model_->is_ancestor_body(j, static_cast<int>(b))) chain_of[b] = static_cast<int>(c);
     for (const auto& bp : model_->body_pairs())
       inter_chain_pairs_.push_back(chain_of[bp.a] >= 0 && chain_of[bp.b] >= 0 &&
                                    chain_of[bp.a] != chain_of[bp.b]);
