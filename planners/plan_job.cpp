@@ -1152,8 +1152,7 @@ std::string stop_at_waypoints(const std::vector<Eigen::VectorXd>& wps, const Fee
   out.verify_time_s += seconds_since(t_verify);
   if (bad >= 0)
     return "the waypoint polyline's samples at t = " + std::to_string(samples[bad].t) +
-           " s fail "
-           "the verification";
+           " s fail the verification";
   out.stops_at_waypoints = true;
   out.duration = t_end;
   out.arc_length = length;
@@ -1420,7 +1419,7 @@ PlanJobReport run_plan_job(const PlanJob& job, const std::string& out_dir, PlanJ
   j["waypoints"] = 0;
   j["samples"] = 0;
   j["restarts"] = 0;
-  j["strategy"] = nullptr;  // MotionPlanner's: "whole group" or "chain by chain: ..."
+  j["strategy"] = nullptr;  // PlanResult::strategy: whole group, chains at once, chain by chain
   j["goal_index"] = -1;
   j["goals"] = job.coordinated ? 0 : static_cast<int>(job.goals.size());
   j["goal_states"] = 0;
